@@ -1,0 +1,33 @@
+# The reference's 30 fault types, in its index order (reference.md §2), equal weights.
+faults:
+  set:
+    - {pattern: no_fail, weight: 1.0}
+    - {pattern: LH+RH, weight: 1.0}
+    - {pattern: LF_thigh_calf, weight: 1.0}
+    - {pattern: RF_thigh_calf, weight: 1.0}
+    - {pattern: LH_thigh_calf, weight: 1.0}
+    - {pattern: RH_thigh_calf, weight: 1.0}
+    - {pattern: LF_hip, weight: 1.0}
+    - {pattern: RF_hip, weight: 1.0}
+    - {pattern: LH_hip, weight: 1.0}
+    - {pattern: RH_hip, weight: 1.0}
+    - {pattern: LF_thigh, weight: 1.0}
+    - {pattern: RF_thigh, weight: 1.0}
+    - {pattern: LH_thigh, weight: 1.0}
+    - {pattern: RH_thigh, weight: 1.0}
+    - {pattern: LF_calf, weight: 1.0}
+    - {pattern: RF_calf, weight: 1.0}
+    - {pattern: LH_calf, weight: 1.0}
+    - {pattern: RH_calf, weight: 1.0}
+    - {pattern: LF_hip_thigh, weight: 1.0}
+    - {pattern: RF_hip_thigh, weight: 1.0}
+    - {pattern: LH_hip_thigh, weight: 1.0}
+    - {pattern: RH_hip_thigh, weight: 1.0}
+    - {pattern: LF_hip_calf, weight: 1.0}
+    - {pattern: RF_hip_calf, weight: 1.0}
+    - {pattern: LH_hip_calf, weight: 1.0}
+    - {pattern: RH_hip_calf, weight: 1.0}
+    - {pattern: LF, weight: 1.0}
+    - {pattern: RF, weight: 1.0}
+    - {pattern: LH, weight: 1.0}
+    - {pattern: RH, weight: 1.0}

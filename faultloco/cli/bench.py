@@ -1,0 +1,155 @@
+"""faultloco-bench: throughput of the simulation and the env step, and PPO update time.
+
+    faultloco-bench --task go2_rough --num-envs 4096 16384 --steps 200 --device cuda:0 --out bench.json
+    faultloco-bench --ppo --agent moe_large mlp_large --num-envs 16384 --device cuda:0
+
+Env mode measures, in the same process and on the same worlds:
+- bare physics: the captured ``decimation x mjw.step`` loop alone (physics steps/s and policy steps/s);
+- full env step: ``env.step`` with actuator, observations, rewards, terminations and resets (policy steps/s);
+and their ratio. Policy steps/s = envs x env steps per second (one env step = ``decimation`` physics steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import torch
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return platform.processor() or platform.machine()
+
+
+def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, overrides: list[str]) -> dict:
+    from faultloco.envs import make_env
+
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    t0 = time.perf_counter()
+    env = make_env(task, num_envs, device, **dict(o.split("=", 1) for o in overrides))
+    build_s = time.perf_counter() - t0
+    gen = torch.Generator(device=dev)
+    gen.manual_seed(0)
+    actions = torch.zeros(num_envs, env.num_actions, device=dev)
+
+    t0 = time.perf_counter()
+    env.step(actions)
+    _sync(dev)
+    first_step_s = time.perf_counter() - t0
+    for _ in range(warmup):
+        actions.normal_(0.0, 0.5, generator=gen)
+        env.step(actions)
+    _sync(dev)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        actions.normal_(0.0, 0.5, generator=gen)
+        env.step(actions)
+    _sync(dev)
+    env_s = time.perf_counter() - t0
+
+    env.sim.bare_physics_step()  # capture outside the timed region
+    _sync(dev)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.sim.bare_physics_step()
+    _sync(dev)
+    bare_s = time.perf_counter() - t0
+
+    decimation = env.sim.decimation
+    env_rate = num_envs * steps / env_s
+    bare_rate = num_envs * steps / bare_s
+    result = {
+        "task": task,
+        "num_envs": num_envs,
+        "steps": steps,
+        "decimation": decimation,
+        "bare_physics_steps_per_s": bare_rate * decimation,
+        "bare_policy_steps_per_s": bare_rate,
+        "env_policy_steps_per_s": env_rate,
+        "env_over_bare": env_rate / bare_rate,
+        "build_s": build_s,
+        "first_step_s": first_step_s,
+    }
+    if dev.type == "cuda":
+        result["peak_torch_memory_gb"] = torch.cuda.max_memory_allocated(dev) / 1e9
+        free, total = torch.cuda.mem_get_info(dev)
+        result["device_memory_used_gb"] = (total - free) / 1e9
+    return result
+
+
+def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int) -> dict:
+    from faultloco.config import load_named
+    from faultloco.modules.bench import benchmark_ppo_update
+
+    cfg = load_named("agent", agent)
+    cfg["num_steps_per_env"] = steps
+    out = benchmark_ppo_update(cfg, num_envs=num_envs, num_steps=steps, device=device, repeats=repeats)
+    out.update({"agent": agent, "num_envs": num_envs, "steps": steps})
+    return out
+
+
+def _print_table(rows: list[dict], keys: list[str]) -> None:
+    widths = [max(len(k), 12) for k in keys]
+    print("  ".join(k.rjust(w) for k, w in zip(keys, widths)))
+    for row in rows:
+        cells = []
+        for k, w in zip(keys, widths):
+            v = row.get(k, "")
+            cells.append((f"{v:,.3f}" if isinstance(v, float) and abs(v) < 100 else
+                          f"{v:,.0f}" if isinstance(v, float) else str(v)).rjust(w))
+        print("  ".join(cells))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="faultloco-bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="go2_rough")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[64])
+    p.add_argument("--steps", type=int, default=100, help="env steps timed (or rollout length with --ppo)")
+    p.add_argument("--warmup", type=int, default=10)
+    p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--ppo", action="store_true", help="time FaultPPO.update() instead of the env")
+    p.add_argument("--agent", nargs="+", default=["moe_large"])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    p.add_argument("overrides", nargs="*", help="task config overrides key.sub=value")
+    args = p.parse_args(argv)
+    if any(n <= 0 for n in args.num_envs):
+        p.error("--num-envs must be positive")
+
+    rows = []
+    if args.ppo:
+        for agent in args.agent:
+            for n in args.num_envs:
+                rows.append(bench_ppo(agent, n, args.steps, args.device, args.repeats))
+        keys = [k for k in ("agent", "num_envs", "steps", "update_ms_median", "update_ms_min") if any(k in r for r in rows)]
+    else:
+        for n in args.num_envs:
+            rows.append(bench_env(args.task, n, args.steps, args.device, args.warmup, args.overrides))
+        keys = ["num_envs", "bare_physics_steps_per_s", "bare_policy_steps_per_s", "env_policy_steps_per_s",
+                "env_over_bare", "first_step_s"]
+    _print_table(rows, keys)
+    meta = {
+        "device": _device_name(torch.device(args.device)),
+        "command": " ".join(["faultloco-bench"] + (argv if argv is not None else sys.argv[1:])),
+        "torch": torch.__version__,
+    }
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"meta": meta, "results": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

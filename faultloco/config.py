@@ -1,0 +1,119 @@
+"""YAML configs with explicit inheritance and ``a.b.c=value`` overrides.
+
+A file may name the files it builds on with ``inherit: [other.yaml, ...]`` (paths relative to the file);
+they are merged in order, then the file's own keys on top. Overrides may only change keys that exist, so a
+typo is an error naming the key and the file instead of a silently ignored setting.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from faultloco.paths import CONFIGS_DIR
+
+
+class ConfigError(ValueError):
+    """A config file or override is wrong; the message names the key and the file."""
+
+
+def deep_merge(base: dict, top: dict) -> dict:
+    """Recursive merge: dicts merge key by key, anything else in ``top`` replaces ``base``."""
+    out = copy.deepcopy(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Load one YAML file with its ``inherit`` chain resolved."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    with open(path) as f:
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    parents = data.pop("inherit", []) or []
+    if isinstance(parents, str):
+        parents = [parents]
+    merged: dict = {}
+    for parent in parents:
+        merged = deep_merge(merged, load_yaml(path.parent / parent))
+    return deep_merge(merged, data)
+
+
+def _names_in(folder: Path) -> list[str]:
+    return sorted(p.stem for p in folder.glob("*.yaml") if not p.stem.startswith("_"))
+
+
+def task_names() -> list[str]:
+    """Tasks are the YAML files in configs/tasks that define a ``sim`` section."""
+    names = []
+    for name in _names_in(CONFIGS_DIR / "tasks"):
+        if "sim" in load_yaml(CONFIGS_DIR / "tasks" / f"{name}.yaml"):
+            names.append(name)
+    return names
+
+
+def agent_names() -> list[str]:
+    return _names_in(CONFIGS_DIR / "agents")
+
+
+def load_named(kind: str, name: str) -> dict:
+    """Load ``configs/<kind>s/<name>.yaml``; an unknown name lists the valid ones."""
+    folder = CONFIGS_DIR / f"{kind}s"
+    path = folder / f"{name}.yaml"
+    if not path.is_file():
+        valid = task_names() if kind == "task" else _names_in(folder)
+        raise ConfigError(f"unknown {kind} {name!r}; valid {kind}s: {valid}")
+    cfg = load_yaml(path)
+    if kind == "task" and "sim" not in cfg:
+        raise ConfigError(f"unknown task {name!r}; valid tasks: {task_names()}")
+    return cfg
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (["a", "b", "c"], value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like key.sub=value")
+    key, raw = text.split("=", 1)
+    if not key:
+        raise ConfigError(f"override {text!r} has an empty key")
+    return key.split("."), yaml.safe_load(raw) if raw != "" else ""
+
+
+def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: str = "config") -> dict:
+    """Set existing keys; an unknown key raises ConfigError naming it and what exists at that level."""
+    out = copy.deepcopy(cfg)
+    items = [parse_override(o) for o in overrides] if isinstance(overrides, list) else [
+        (k.split("."), v) for k, v in overrides.items()
+    ]
+    for path, value in items:
+        node = out
+        for depth, part in enumerate(path):
+            if not isinstance(node, dict) or part not in node:
+                where = ".".join(path[:depth]) or "<top>"
+                keys = sorted(node) if isinstance(node, dict) else []
+                raise ConfigError(
+                    f"unknown key {'.'.join(path)!r} in {source}: {part!r} is not under {where} "
+                    f"(valid there: {keys})"
+                )
+            if depth == len(path) - 1:
+                node[part] = value
+            else:
+                node = node[part]
+    return out
+
+
+def check_keys(section: dict, valid: set[str] | list[str], where: str) -> None:
+    """Raise ConfigError if ``section`` has keys outside ``valid``."""
+    unknown = set(section) - set(valid)
+    if unknown:
+        raise ConfigError(f"unknown key(s) {sorted(unknown)} in {where}; valid keys: {sorted(valid)}")

@@ -1,0 +1,377 @@
+"""FaultLocoEnv: the Go2 fault-locomotion task as an rsl-rl ``VecEnv`` on MuJoCo-Warp.
+
+One policy step (docs/architecture.md):
+
+    actions -> noise, clip, EMA, scale -> joint targets (locked joints: their brake targets)
+      -> captured graph: decimation x (actuator kernel; mjw.step; contact peaks)
+      -> non-finite worlds flagged -> kinematics refresh -> StepState (contacts, timers, terrain heights)
+      -> fault onsets, commands -> terminations -> rewards -> reset done worlds (curriculum, faults,
+         randomization, commands) -> pushes -> observation groups (TensorDict)
+
+Everything per step is batched torch or Warp on the env's device, with no host sync; the only sync is the
+overflow check every ``env.overflow_check_interval`` steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from faultloco.config import check_keys
+from faultloco.envs import robot as go2
+from faultloco.envs.commands import CommandManager
+from faultloco.envs.contacts import FootTimers
+from faultloco.envs.curriculum import TerrainCurriculum
+from faultloco.envs.faults import FaultManager
+from faultloco.envs.math import quat_rotate_inverse, rotate_xy, yaw_of
+from faultloco.envs.observations import ObservationManager, height_scan_points, pose_scan_points
+from faultloco.envs.randomization import DomainRandomizer
+from faultloco.envs.rewards import RewardManager
+from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
+from faultloco.envs.state import StepState
+from faultloco.envs.terminations import TerminationManager
+from faultloco.envs.terrain import Terrain, TerrainCfg
+
+ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range"}
+ROBOT_KEYS = {"kp", "kd", "brake_kp", "brake_kd", "brake_torque"}
+ACTION_KEYS = {"clip", "ema_alpha", "scale"}
+TOP_KEYS = {
+    "sim", "terrain", "env", "robot", "actions", "observations", "rewards", "faults", "commands",
+    "terminations", "randomization", "curriculum", "name",
+}
+
+
+def _quat_from_yaw(yaw: torch.Tensor) -> torch.Tensor:
+    half = 0.5 * yaw
+    z = torch.zeros_like(yaw)
+    return torch.stack((torch.cos(half), z, z, torch.sin(half)), dim=-1)
+
+
+class FaultLocoEnv(VecEnv):
+    """N Go2 robots on one terrain, each with its own fault, commands and randomized physics."""
+
+    def __init__(self, cfg: dict, num_envs: int, device: str | torch.device = "cpu") -> None:
+        if not isinstance(num_envs, int) or num_envs <= 0:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        check_keys(cfg, TOP_KEYS, "task config")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        env_cfg = dict(cfg.get("env", {}))
+        check_keys(env_cfg, ENV_KEYS, "task config section 'env'")
+        self.num_actions = 12
+        self.sim_cfg = SimCfg.from_dict(cfg.get("sim", {}))
+        self.step_dt = self.sim_cfg.physics_dt * self.sim_cfg.decimation
+        self.max_episode_length = int(round(env_cfg.get("episode_length_s", 20.0) / self.step_dt))
+        self.overflow_check_interval = int(env_cfg.get("overflow_check_interval", 100))
+        self.init_height = float(env_cfg.get("init_height", 0.35))
+        self.spawn_xy_range = float(env_cfg.get("spawn_xy_range", 1.0))
+        seed = int(env_cfg.get("seed", 42))
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+
+        self._build_world(cfg, seed)
+        self._build_managers(cfg)
+        self._allocate_buffers()
+        self.common_step_counter = 0
+        self._reset_all()
+
+    # ------------------------------------------------------------------ construction
+    def _build_world(self, cfg: dict, seed: int) -> None:
+        terrain_cfg = dict(cfg.get("terrain", {"kind": "plane"}))
+        terrain_cfg.setdefault("seed", seed)
+        self.terrain = Terrain(TerrainCfg.from_dict(terrain_cfg))
+        spec = go2.load_go2_spec()
+        self.terrain.add_to_spec(spec)
+        mjm = spec.compile()
+        self.index = go2.RobotIndex.from_model(mjm)
+        ix = self.index
+        layout = ActuatorLayout(
+            qpos_adr=list(ix.joint_qpos_adr),
+            dof_adr=list(ix.joint_dof_adr),
+            actuator_id=list(ix.actuator_id),
+            velocity_limit=list(go2.VELOCITY_LIMIT_TYPE_MAJOR),
+        )
+        # Contact bodies watched by the peak-force kernel: base, hips, thighs, calves (the 13 of StepState), feet.
+        self._contact_bodies = [ix.base_body] + list(ix.hip_bodies) + list(ix.thigh_bodies) + list(
+            ix.calf_bodies
+        ) + list(ix.foot_bodies)
+        self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies)
+        self.mjm = mjm
+        self.terrain_heights = self.terrain.to(self.device)
+
+    def _build_managers(self, cfg: dict) -> None:
+        n, dev, g = self.num_envs, self.device, self.generator
+        self.faults = FaultManager(cfg.get("faults", {}), n, dev, g)
+        self.num_experts = self.faults.num_experts
+        self.num_fault_classes = self.faults.num_fault_classes
+        self.commands = CommandManager(cfg.get("commands", {}), n, dev, g)
+        self.terminations = TerminationManager(cfg.get("terminations", {}))
+        self.curriculum = TerrainCurriculum(
+            cfg.get("curriculum", {}), n, self.terrain.num_rows, self.terrain.num_cols, dev, g
+        )
+        obs_cfg = cfg.get("observations", {})
+        self.observations = ObservationManager(obs_cfg, n, dev, self.num_experts, generator=g)
+        self.rewards = RewardManager(cfg.get("rewards", {}), n, dev, self.step_dt)
+        nominal = self._nominal_parameters()
+        self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, nominal)
+
+        robot_cfg = dict(cfg.get("robot", {}))
+        check_keys(robot_cfg, ROBOT_KEYS, "task config section 'robot'")
+        self.kp_nominal = float(robot_cfg.get("kp", 20.0))
+        self.kd_nominal = float(robot_cfg.get("kd", 1.5))
+        self.brake_kp = float(robot_cfg.get("brake_kp", 200.0))
+        self.brake_kd = float(robot_cfg.get("brake_kd", 5.0))
+        self.brake_torque = float(robot_cfg.get("brake_torque", 200.0))
+        act_cfg = dict(cfg.get("actions", {}))
+        check_keys(act_cfg, ACTION_KEYS, "task config section 'actions'")
+        self.action_clip = float(act_cfg.get("clip", 3.0))
+        self.ema_alpha = float(act_cfg.get("ema_alpha", 0.8))
+        self.action_scale = float(act_cfg.get("scale", 0.5))
+
+        self._pose_points = pose_scan_points().to(dev)
+        scan = self.observations.height_scan_cfg if hasattr(self.observations, "height_scan_cfg") else None
+        self._scan_points = height_scan_points(**scan).to(dev) if scan else torch.zeros(0, 2, device=dev)
+
+    def _nominal_parameters(self) -> dict[str, torch.Tensor]:
+        """Per-world model fields as built (the randomizer scales these)."""
+        f = self.sim.model_fields
+        return {name: f[name][0].clone() for name in f}
+
+    def _allocate_buffers(self) -> None:
+        n, dev = self.num_envs, self.device
+        self.default_joint_pos = torch.tensor(go2.DEFAULT_JOINT_POS_TYPE_MAJOR, device=dev, dtype=torch.float32)
+        self.saturation_nominal = torch.tensor(go2.TORQUE_LIMIT_TYPE_MAJOR, device=dev, dtype=torch.float32)
+        self.episode_length = torch.zeros(n, dtype=torch.long, device=dev)
+        self.actions = torch.zeros(n, 12, device=dev)
+        self.prev_actions = torch.zeros(n, 12, device=dev)
+        self.prev_prev_actions = torch.zeros(n, 12, device=dev)
+        self.prev_joint_vel = torch.zeros(n, 12, device=dev)
+        self.kp_scale = torch.ones(n, 12, device=dev)
+        self.kd_scale = torch.ones(n, 12, device=dev)
+        self.spawn_xy = torch.zeros(n, 2, device=dev)
+        self.feet = FootTimers(n, 4, dev)
+        self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
+        self.extras: dict = {"log": {}}
+        ix = self.index
+        self._qpos_home = torch.tensor(self.mjm.qpos0, dtype=torch.float32, device=dev)
+        self._qpos_home[ix.joint_qpos_adr] = self.default_joint_pos
+        self.state = StepState.zeros(n, dev, height_scan_dim=self._scan_points.shape[0], dt=self.step_dt)
+
+    # ------------------------------------------------------------------ VecEnv API
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.episode_length.copy_(value.to(self.device, torch.long))
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        self.extras = {"log": {}}
+        self._apply_actions(actions.to(self.device))
+        self.sim.step()
+        nonfinite = self.sim.nonfinite_worlds()
+        self._sanitize(nonfinite)
+        self.sim.refresh()
+        self.episode_length += 1
+        self.common_step_counter += 1
+        self._update_state(advance_timers=True)
+        self.faults.step(self.episode_length, self.state.joint_pos)
+        self._write_actuator_gains()
+        self.commands.update(self.episode_length)
+
+        terminated, term_log = self.terminations.compute(self.state)
+        terminated = terminated | nonfinite
+        time_outs = self.episode_length >= self.max_episode_length
+        dones = terminated | time_outs
+        rewards = self.rewards.compute(self.state)
+        rewards = torch.where(nonfinite, torch.zeros_like(rewards), rewards)
+
+        self._reset_envs(dones, term_log)
+        self.nonfinite_count += nonfinite.sum()
+        self.extras["log"]["Sim/nonfinite_resets_total"] = self.nonfinite_count.float()
+        self._apply_pushes()
+        self.sim.refresh()
+        self._update_state(advance_timers=False)
+        self._obs = self.observations.compute(self.state)
+        self.extras["time_outs"] = time_outs & ~terminated
+        if self.overflow_check_interval > 0 and self.common_step_counter % self.overflow_check_interval == 0:
+            self.sim.check_overflow()
+        return self._obs, rewards, dones.long(), self.extras
+
+    # ------------------------------------------------------------------ actions and actuators
+    def _apply_actions(self, raw: torch.Tensor) -> None:
+        noisy = self.randomizer.action_noise(raw)
+        clipped = noisy.clamp(-self.action_clip, self.action_clip)
+        filtered = self.ema_alpha * clipped + (1.0 - self.ema_alpha) * self.actions
+        self.prev_prev_actions.copy_(self.prev_actions)
+        self.prev_actions.copy_(self.actions)
+        self.actions.copy_(clipped)
+        target = self.default_joint_pos + self.action_scale * filtered
+        f = self.faults
+        self.sim.target.copy_(torch.where(f.lock_mask, f.lock_pos, target))
+
+    def _write_actuator_gains(self) -> None:
+        """Randomized gains x fault multipliers; locked joints become brakes; weak motors get scaled limits."""
+        f = self.faults
+        kp = self.kp_nominal * self.kp_scale * f.kp_mult
+        kd = self.kd_nominal * self.kd_scale * f.kd_mult
+        limit = self.saturation_nominal * f.torque_mult
+        self.sim.kp.copy_(torch.where(f.lock_mask, torch.full_like(kp, self.brake_kp), kp))
+        self.sim.kd.copy_(torch.where(f.lock_mask, torch.full_like(kd, self.brake_kd), kd))
+        brake = torch.full_like(limit, self.brake_torque)
+        self.sim.saturation.copy_(torch.where(f.lock_mask, brake, limit))
+        self.sim.effort_limit.copy_(torch.where(f.lock_mask, brake, limit))
+
+    # ------------------------------------------------------------------ state
+    def _update_state(self, advance_timers: bool) -> None:
+        s, sim, ix = self.state, self.sim, self.index
+        qpos, qvel = sim.qpos, sim.qvel
+        quat = qpos[:, 3:7]
+        s.base_pos_w = qpos[:, 0:3]
+        s.base_quat_w = quat
+        s.base_lin_vel_b = quat_rotate_inverse(quat, qvel[:, 0:3])
+        s.base_ang_vel_b = qvel[:, 3:6]
+        gravity = torch.tensor([0.0, 0.0, -1.0], device=self.device).expand_as(s.base_lin_vel_b)
+        s.projected_gravity_b = quat_rotate_inverse(quat, gravity)
+        s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
+        s.joint_pos = qpos[:, ix.joint_qpos_adr]
+        joint_vel = qvel[:, ix.joint_dof_adr]
+        if advance_timers:
+            s.joint_acc = (joint_vel - self.prev_joint_vel) / self.step_dt
+            self.prev_joint_vel.copy_(joint_vel)
+        s.joint_vel = joint_vel
+        s.joint_torque = sim.applied_torque
+        s.default_joint_pos = self.default_joint_pos
+        s.actions, s.prev_actions, s.prev_prev_actions = self.actions, self.prev_actions, self.prev_prev_actions
+        s.commands = self.commands.command
+        s.should_move = self.commands.should_move
+
+        foot_pos = sim.site_xpos[:, ix.foot_sites]
+        s.foot_pos_w = foot_pos
+        s.foot_vel_w = self._point_velocity(ix.foot_bodies, foot_pos)
+        peak = sim.peak_contact_force
+        s.foot_contact = peak[:, 13:17] > 1.0
+        s.foot_force_w = sim.contact_force[:, 13:17]
+        s.body_contact = peak[:, 0:13] > 1.0
+        if advance_timers:
+            self.feet.update(s.foot_contact, foot_pos[..., 2], self.step_dt)
+        s.foot_air_time, s.foot_contact_time = self.feet.air_time, self.feet.contact_time
+        s.last_air_time, s.last_contact_time = self.feet.last_air_time, self.feet.last_contact_time
+        s.foot_swing_peak_z = self.feet.swing_peak_z
+        s.foot_terrain_h = self.terrain_heights.height_at(foot_pos[..., :2])
+        s.hip_pos_w = sim.xpos[:, ix.hip_bodies]
+        s.thigh_pos_w = sim.xpos[:, ix.thigh_bodies]
+        s.com_pos_w = sim.subtree_com[:, ix.base_body]
+        yaw = yaw_of(quat)
+        s.pose_scan_h = self._scan(self._pose_points, s.base_pos_w, yaw)
+        if self._scan_points.shape[0] > 0:
+            s.height_scan_h = self._scan(self._scan_points, s.base_pos_w, yaw)
+
+        f = self.faults
+        s.joint_health, s.leg_ok, s.num_legs_down = f.joint_health, f.leg_ok, f.num_legs_down
+        s.expert, s.fault_class = f.expert, f.fault_class
+        s.kp_scale = self.kp_scale * f.kp_mult
+        s.kd_scale = self.kd_scale * f.kd_mult
+        s.episode_length = self.episode_length
+
+    def _scan(self, points: torch.Tensor, base_pos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+        """Terrain heights at yaw-aligned grid points around each base: [N, M]."""
+        xy = base_pos[:, None, :2] + rotate_xy(points[None], yaw[:, None])
+        return self.terrain_heights.height_at(xy)
+
+    def _point_velocity(self, bodies: list[int], points: torch.Tensor) -> torch.Tensor:
+        """World velocity of points fixed to bodies, from MuJoCo's com-based cvel (rot:lin at the root's COM)."""
+        cvel = self.sim.cvel[:, bodies]
+        root_com = self.sim.subtree_com[:, self.index.base_body].unsqueeze(1)
+        return cvel[..., 3:6] + torch.cross(cvel[..., 0:3], points - root_com, dim=-1)
+
+    # ------------------------------------------------------------------ resets
+    def _reset_all(self) -> None:
+        everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        self.randomizer.apply_startup(self)
+        self._reset_envs(everyone, None)
+        self.sim.refresh()
+        self._update_state(advance_timers=False)
+        self._obs = self.observations.compute(self.state)
+
+    def _reset_envs(self, mask: torch.Tensor, term_log: dict | None) -> None:
+        """Reset the masked envs in place (no host sync; unmasked envs are untouched)."""
+        log = self.extras["log"]
+        if term_log is not None:
+            log.update(self.rewards.reset(mask))
+            denom = mask.sum().clamp(min=1).float()
+            for name, flags in term_log.items():
+                log[f"Episode_Termination/{name}"] = (flags & mask).sum().float() / denom
+        # terrain level from the distance walked, then faults (their level caps) and spawn
+        distance = torch.linalg.norm(self.state.base_pos_w[:, :2] - self.spawn_xy, dim=-1)
+        speed = torch.linalg.norm(self.commands.command[:, :2], dim=-1)
+        episode_time = self.episode_length.float() * self.step_dt
+        self.faults.reset(mask)
+        self.curriculum.update(mask, distance, speed, episode_time, self.faults.expert_scheduled)
+        log["Curriculum/terrain_level"] = self.curriculum.mean_level
+        origin = self.terrain_heights.origins(self.curriculum.levels, self.curriculum.cols)
+        offset = (torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1)
+        xy = origin[:, :2] + offset * self.spawn_xy_range
+        ground = self.terrain_heights.height_at(xy)
+        yaw = (torch.rand(self.num_envs, device=self.device, generator=self.generator) * 2 - 1) * math.pi
+        qpos = self._qpos_home.expand(self.num_envs, -1).clone()
+        qpos[:, 0:2] = xy
+        qpos[:, 2] = ground + self.init_height
+        qpos[:, 3:7] = _quat_from_yaw(yaw)
+        qvel = torch.zeros_like(self.sim.qvel)
+        self.sim.reset_worlds(mask, qpos, qvel)
+        self.spawn_xy.copy_(torch.where(mask.unsqueeze(-1), xy, self.spawn_xy))
+
+        m = mask.unsqueeze(-1)
+        for buf in (self.actions, self.prev_actions, self.prev_prev_actions, self.prev_joint_vel):
+            buf.masked_fill_(m, 0.0)
+        self.episode_length.masked_fill_(mask, 0)
+        self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
+        self.randomizer.apply_reset(self, mask)
+        self._write_actuator_gains()
+        self.commands.reset(mask)
+        self.observations.reset(mask)
+
+    def _sanitize(self, nonfinite: torch.Tensor) -> None:
+        """Zero the state of worlds that went non-finite so they cannot poison shared reductions."""
+        m = nonfinite.unsqueeze(-1)
+        self.sim.qpos.copy_(torch.where(m, self._qpos_home, self.sim.qpos))
+        self.sim.qvel.masked_fill_(m, 0.0)
+
+    def _apply_pushes(self) -> None:
+        due, delta = self.randomizer.push_due(self.episode_length, self.step_dt)
+        self.sim.qvel[:, 0:6] += torch.where(due.unsqueeze(-1), delta, torch.zeros_like(delta))
+
+    # ------------------------------------------------------------------ state for exact resume
+    def get_state(self) -> dict:
+        return {
+            "faults": self.faults.get_state(),
+            "commands": self.commands.get_state(),
+            "curriculum": self.curriculum.get_state(),
+            "generator": self.generator.get_state(),
+            "common_step_counter": self.common_step_counter,
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.faults.set_state(state["faults"])
+        self.commands.set_state(state["commands"])
+        self.curriculum.set_state(state["curriculum"])
+        self.generator.set_state(state["generator"])
+        self.common_step_counter = int(state["common_step_counter"])
+
+    def close(self) -> None:
+        pass
+
+
+def mj_model_for_viewing(env: FaultLocoEnv) -> mujoco.MjModel:
+    """The compiled MuJoCo model of the env (for rendering and sim-to-sim)."""
+    return env.mjm

@@ -1,0 +1,319 @@
+"""A thin MuJoCo-Warp layer: N worlds of one model, the decimated physics loop in one CUDA graph.
+
+What it owns and why:
+- ``Model``/``Data`` with explicit ``nconmax``/``njmax`` (MuJoCo-Warp's defaults balloon with a heightfield).
+- Per-world model fields for domain randomization, expanded *before* any graph is captured (a graph bakes
+  array pointers; replacing an array afterwards would make it read stale memory).
+- The step graph: ``decimation x (actuator kernel -> mjw.step -> contact-peak kernel)``, then one
+  kinematics refresh graph after resets so that body/site positions match ``qpos``. On CPU the same
+  launches run as a plain loop (Warp runs on both; one code path).
+- Zero-copy torch views of the state (``wp.to_torch``) and of the actuator parameters, so the env writes
+  targets, gains and resets in place, with no host sync.
+- Overflow bits (contacts, constraint rows, CCD, heightfield) are checked on request and raise a clear error:
+  an overflow silently drops contacts and corrupts physics.
+"""
+
+from __future__ import annotations
+
+import gc
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+
+from faultloco.envs.actuator import MAX_DELAY, contact_peak_kernel, pd_dc_motor_kernel
+
+wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
+wp.config.quiet = True
+
+# Overflow bits that mean physics was dropped; ITERATIONS/LS_ITERATIONS only say the solver hit its cap.
+_FATAL_OVERFLOW = {
+    "NEFC (constraint rows > njmax)": int(mjw.OverflowType.NEFC),
+    "BROADPHASE": int(mjw.OverflowType.BROADPHASE),
+    "NARROWPHASE (contacts > nconmax pool)": int(mjw.OverflowType.NARROWPHASE),
+    "CCD": int(mjw.OverflowType.CCD),
+    "HFIELD (>= 50 heightfield prisms per pair)": int(mjw.OverflowType.HFIELD),
+    "EPA_HORIZON": int(mjw.OverflowType.EPA_HORIZON),
+}
+
+
+class SimulationOverflowError(RuntimeError):
+    """Raised when MuJoCo-Warp dropped contacts or constraints: the physics of those worlds is wrong."""
+
+
+@dataclass
+class SimCfg:
+    """Physics settings (configs/tasks/*.yaml, section ``sim``)."""
+
+    physics_dt: float = 0.005
+    decimation: int = 4
+    nconmax: int = 32
+    njmax: int = 160
+    solver_iterations: int = 10
+    ls_iterations: int = 20
+    cone: str = "pyramidal"
+    integrator: str = "implicitfast"
+    impratio: float = 1.0
+    use_cuda_graph: bool = True
+    batched_fields: list[str] = field(
+        default_factory=lambda: [
+            "geom_friction", "body_mass", "body_ipos", "body_inertia",
+            "dof_damping", "dof_frictionloss", "dof_armature",
+        ]
+    )
+
+    @classmethod
+    def from_dict(cls, cfg: dict) -> SimCfg:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(cfg) - known
+        if unknown:
+            raise ValueError(f"unknown key(s) in sim config: {sorted(unknown)}; valid keys: {sorted(known)}")
+        return cls(**cfg)
+
+
+@dataclass
+class ActuatorLayout:
+    """Where each of the 12 type-major joints lives in MuJoCo."""
+
+    qpos_adr: list[int]
+    dof_adr: list[int]
+    actuator_id: list[int]
+    velocity_limit: list[float]
+
+
+class Simulation:
+    """N MuJoCo-Warp worlds stepping one policy step (``decimation`` physics steps) per ``step()``."""
+
+    def __init__(
+        self,
+        mjm: mujoco.MjModel,
+        num_worlds: int,
+        device: str | torch.device,
+        cfg: SimCfg,
+        actuators: ActuatorLayout,
+        contact_bodies: list[int],
+    ) -> None:
+        self.cfg = cfg
+        self.num_worlds = num_worlds
+        self.torch_device = torch.device(device)
+        wp.init()
+        self.wp_device = wp.device_from_torch(self.torch_device)
+        self.decimation = cfg.decimation
+        self._configure_options(mjm, cfg)
+        self.mjm = mjm
+
+        with wp.ScopedDevice(self.wp_device):
+            batch = {name: num_worlds for name in cfg.batched_fields}
+            self.model = mjw.put_model(mjm, batch_sizes=batch)
+            self.model.opt.iterations = cfg.solver_iterations
+            self.model.opt.ls_iterations = cfg.ls_iterations
+            mjd = mujoco.MjData(mjm)
+            if mjm.nkey > 0:
+                mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
+            mujoco.mj_forward(mjm, mjd)
+            self.data = mjw.put_data(
+                mjm, mjd, nworld=num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax
+            )
+            self._make_actuator_arrays(actuators)
+            self._make_contact_arrays(contact_bodies)
+        self._make_views()
+        self._step_graph = None
+        self._refresh_graph = None
+        self._bare_graph = None
+        self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _configure_options(mjm: mujoco.MjModel, cfg: SimCfg) -> None:
+        cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+        integrators = {
+            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+            "euler": mujoco.mjtIntegrator.mjINT_EULER,
+            "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+        }
+        if cfg.cone not in cones:
+            raise ValueError(f"sim.cone must be one of {sorted(cones)}, got {cfg.cone!r}")
+        if cfg.integrator not in integrators:
+            raise ValueError(f"sim.integrator must be one of {sorted(integrators)}, got {cfg.integrator!r}")
+        mjm.opt.timestep = cfg.physics_dt
+        mjm.opt.cone = cones[cfg.cone]
+        mjm.opt.integrator = integrators[cfg.integrator]
+        mjm.opt.impratio = cfg.impratio
+        mjm.opt.iterations = cfg.solver_iterations
+        mjm.opt.ls_iterations = cfg.ls_iterations
+        # The actuator kernel clips torques itself (a locked-joint brake may exceed the motor's rating).
+        mjm.actuator_ctrllimited[:] = 0
+
+    def _make_actuator_arrays(self, layout: ActuatorLayout) -> None:
+        n, j = self.num_worlds, len(layout.qpos_adr)
+        self.num_joints = j
+        self._qpos_adr = wp.array(layout.qpos_adr, dtype=int)
+        self._dof_adr = wp.array(layout.dof_adr, dtype=int)
+        self._actuator_id = wp.array(layout.actuator_id, dtype=int)
+        self._velocity_limit = wp.array(layout.velocity_limit, dtype=float)
+        self._target = wp.zeros((n, j), dtype=float)
+        self._kp = wp.zeros((n, j), dtype=float)
+        self._kd = wp.zeros((n, j), dtype=float)
+        self._saturation = wp.zeros((n, j), dtype=float)
+        self._effort = wp.zeros((n, j), dtype=float)
+        self._delay = wp.zeros(n, dtype=int)
+        self._torque_history = wp.zeros((n, MAX_DELAY + 1, j), dtype=float)
+        self._applied = wp.zeros((n, j), dtype=float)
+
+    def _make_contact_arrays(self, bodies: list[int]) -> None:
+        self.num_contact_bodies = len(bodies)
+        self._contact_bodies = wp.array(bodies, dtype=int)
+        self._peak_force = wp.zeros((self.num_worlds, len(bodies)), dtype=float)
+        self._last_force = wp.zeros((self.num_worlds, len(bodies)), dtype=wp.vec3)
+
+    def _make_views(self) -> None:
+        t = wp.to_torch
+        d, m = self.data, self.model
+        self.qpos = t(d.qpos)
+        self.qvel = t(d.qvel)
+        self.qacc_warmstart = t(d.qacc_warmstart)
+        self.ctrl = t(d.ctrl)
+        self.xpos = t(d.xpos)
+        self.xquat = t(d.xquat)
+        self.xipos = t(d.xipos)
+        self.site_xpos = t(d.site_xpos)
+        self.subtree_com = t(d.subtree_com)
+        self.cvel = t(d.cvel)
+        self.xfrc_applied = t(d.xfrc_applied)
+        self.sensordata = t(d.sensordata)
+        self.overflow = t(d.overflow)
+        self.time = t(d.time)
+        # actuator parameters (type-major joints)
+        self.target = t(self._target)
+        self.kp = t(self._kp)
+        self.kd = t(self._kd)
+        self.saturation = t(self._saturation)
+        self.effort_limit = t(self._effort)
+        self.delay = t(self._delay)
+        self.torque_history = t(self._torque_history)
+        self.applied_torque = t(self._applied)
+        # contacts
+        self.peak_contact_force = t(self._peak_force)
+        self.contact_force = t(self._last_force)
+        # per-world model fields (only those listed in cfg.batched_fields have a world dimension)
+        self.model_fields = {name: t(getattr(m, name)) for name in self.cfg.batched_fields}
+
+    # ------------------------------------------------------------------ stepping
+    def _launch_step(self) -> None:
+        m, d = self.model, self.data
+        self._peak_force.zero_()
+        for _ in range(self.decimation):
+            wp.launch(
+                pd_dc_motor_kernel,
+                dim=(self.num_worlds, self.num_joints),
+                inputs=[
+                    d.qpos, d.qvel, self._qpos_adr, self._dof_adr, self._actuator_id, self._target,
+                    self._kp, self._kd, self._saturation, self._effort, self._velocity_limit, self._delay,
+                    self._torque_history,
+                ],
+                outputs=[d.ctrl, self._applied],
+            )
+            mjw.step(m, d)
+            wp.launch(
+                contact_peak_kernel,
+                dim=(self.num_worlds, self.num_contact_bodies),
+                inputs=[d.cfrc_ext, d.xfrc_applied, self._contact_bodies],
+                outputs=[self._peak_force, self._last_force],
+            )
+
+    def _launch_refresh(self) -> None:
+        """Body and site poses and velocities from the current qpos/qvel (mjw.step leaves them one substep old)."""
+        m, d = self.model, self.data
+        mjw.kinematics(m, d)
+        mjw.com_pos(m, d)
+        mjw.com_vel(m, d)
+
+    def _capture(self, fn):
+        fn()  # warm-up: compiles and loads every kernel outside the capture
+        gc_was_enabled = gc.isenabled()
+        gc.disable()  # a GC finalizer during capture corrupts the graph (mjlab #821)
+        try:
+            with wp.ScopedCapture(device=self.wp_device) as capture:
+                fn()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        return capture.graph
+
+    def step(self) -> None:
+        """Advance every world by one policy step (``decimation`` physics steps)."""
+        with wp.ScopedDevice(self.wp_device):
+            if self.use_graph:
+                if self._step_graph is None:
+                    self._step_graph = self._capture(self._launch_step)
+                wp.capture_launch(self._step_graph)
+            else:
+                self._launch_step()
+
+    def _launch_bare(self) -> None:
+        for _ in range(self.decimation):
+            mjw.step(self.model, self.data)
+
+    def bare_physics_step(self) -> None:
+        """Only ``decimation`` x ``mjw.step`` (captured on GPU): the physics ceiling benchmarks compare against."""
+        with wp.ScopedDevice(self.wp_device):
+            if self.use_graph:
+                if self._bare_graph is None:
+                    self._bare_graph = self._capture(self._launch_bare)
+                wp.capture_launch(self._bare_graph)
+            else:
+                self._launch_bare()
+
+    def synchronize(self) -> None:
+        wp.synchronize_device(self.wp_device)
+
+    def refresh(self) -> None:
+        """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets)."""
+        with wp.ScopedDevice(self.wp_device):
+            if self.use_graph:
+                if self._refresh_graph is None:
+                    self._refresh_graph = self._capture(self._launch_refresh)
+                wp.capture_launch(self._refresh_graph)
+            else:
+                self._launch_refresh()
+
+    def set_constants(self) -> None:
+        """Recompute mass-dependent constants after body masses / COMs changed (domain randomization)."""
+        with wp.ScopedDevice(self.wp_device):
+            mjw.set_const(self.model, self.data)
+
+    # ------------------------------------------------------------------ resets and checks
+    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Put the masked worlds in the given state; the others stay bit-identical. No host sync."""
+        m = mask.unsqueeze(-1)
+        self.qpos.copy_(torch.where(m, qpos, self.qpos))
+        self.qvel.copy_(torch.where(m, qvel, self.qvel))
+        self.qacc_warmstart.masked_fill_(m, 0.0)
+        self.ctrl.masked_fill_(m, 0.0)
+        self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
+        self.applied_torque.masked_fill_(m, 0.0)
+
+    def nonfinite_worlds(self) -> torch.Tensor:
+        """Bool [N]: worlds whose state is NaN/inf (they must be reset, never left to poison the batch)."""
+        return ~(torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1))
+
+    def check_overflow(self) -> None:
+        """Raise if any world overflowed a contact/constraint buffer since the last check (one host sync)."""
+        flags = self.overflow.clone()
+        self.overflow.zero_()
+        fatal = 0
+        for bit in _FATAL_OVERFLOW.values():
+            fatal |= bit
+        bad = (flags & fatal) != 0
+        if bool(bad.any()):
+            worlds = torch.nonzero(bad).flatten()[:8].tolist()
+            bits = int(np.bitwise_or.reduce(flags[bad].cpu().numpy()))
+            names = [name for name, bit in _FATAL_OVERFLOW.items() if bits & bit]
+            raise SimulationOverflowError(
+                f"MuJoCo-Warp overflow in {int(bad.sum())} world(s) (first: {worlds}): {', '.join(names)}. "
+                f"Contacts or constraints were dropped; raise sim.nconmax (now {self.cfg.nconmax}) or "
+                f"sim.njmax (now {self.cfg.njmax}), or coarsen the heightfield."
+            )

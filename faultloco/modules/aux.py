@@ -1,0 +1,154 @@
+"""Auxiliary networks on the estimator history: velocity estimator and fault classifier.
+
+Both read the ``estimator`` observation group: ``history_length`` steps (oldest first) of a per-step feature
+vector (48 in the Go2 env: IMU acc 3, ang vel 3, gravity 3, cmd 3, q 12, qd 12, last action 12), flattened to
+``[B, history_length * features]``.
+
+Two network types (reference.md §7.3):
+
+- ``"mlp"``: ``E -> 128 -> 128 -> 128 -> out``, ReLU.
+- ``"tcn"``: the input is reshaped to ``[B, features, history_length]``; 3 causal dilated temporal blocks
+  (128 channels, kernel 3, dilations 1/2/4, two convs each, ReLU, residual with a 1x1 conv where the channel
+  count changes); the last time step goes through ``fc 128`` (ReLU) and the output layer.
+
+``VelocityEstimator`` (3 outputs, MSE to the true body-frame base velocity) and ``FaultClassifier``
+(``num_classes`` logits, cross entropy) share this trunk. An optional output scaling ``output_scale * tanh(y)``
+(the reference used ``2 * tanh`` for the estimator) is available through ``output_scale``.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from rsl_rl.modules import MLP
+from rsl_rl.utils import resolve_nn_activation
+
+__all__ = ["CausalConv1d", "TemporalBlock", "HistoryNet", "VelocityEstimator", "FaultClassifier", "build_aux_net"]
+
+
+class CausalConv1d(nn.Conv1d):
+    """1-D convolution padded on the left only, so output step t sees inputs <= t. Output length = input length."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, dilation: int = 1) -> None:
+        super().__init__(in_channels, out_channels, kernel_size, dilation=dilation, padding=0)
+        self.left_pad = (kernel_size - 1) * dilation
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(F.pad(x, (self.left_pad, 0)))
+
+
+class TemporalBlock(nn.Module):
+    """Two causal dilated convolutions with ReLU and a residual connection (1x1 conv when channels change)."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, dilation: int, activation: str) -> None:
+        super().__init__()
+        self.conv1 = CausalConv1d(in_channels, out_channels, kernel_size, dilation)
+        self.conv2 = CausalConv1d(out_channels, out_channels, kernel_size, dilation)
+        self.act = resolve_nn_activation(activation)
+        self.downsample = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.act(self.conv1(x))
+        y = self.act(self.conv2(y))
+        return self.act(y + self.downsample(x))
+
+
+class HistoryNet(nn.Module):
+    """Network on a flattened, oldest-first observation history ``[..., H * F]`` -> ``[..., output_dim]``."""
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        type: str = "mlp",  # noqa: A002 - config key
+        history_length: int = 5,
+        hidden_dims: tuple[int, ...] | list[int] = (128, 128, 128),
+        activation: str = "relu",
+        channels: int = 128,
+        kernel_size: int = 3,
+        dilations: tuple[int, ...] | list[int] = (1, 2, 4),
+        fc_dim: int = 128,
+        output_scale: float | None = None,
+    ) -> None:
+        super().__init__()
+        self.input_dim = int(input_dim)
+        self.output_dim = int(output_dim)
+        self.type = type
+        self.history_length = int(history_length)
+        self.output_scale = output_scale
+        if type == "mlp":
+            self.net = MLP(self.input_dim, self.output_dim, list(hidden_dims), activation)
+        elif type == "tcn":
+            if self.input_dim % self.history_length != 0:
+                raise ValueError(
+                    f"tcn: estimator input dim {self.input_dim} is not a multiple of history_length "
+                    f"{self.history_length}"
+                )
+            self.num_features = self.input_dim // self.history_length
+            blocks = []
+            in_ch = self.num_features
+            for d in dilations:
+                blocks.append(TemporalBlock(in_ch, channels, kernel_size, int(d), activation))
+                in_ch = channels
+            self.tcn = nn.Sequential(*blocks)
+            self.head = MLP(channels, self.output_dim, [fc_dim], activation)
+        else:
+            raise ValueError(f"Unknown aux network type '{type}'. Use 'mlp' or 'tcn'.")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lead = x.shape[:-1]
+        x = x.reshape(-1, self.input_dim)
+        if self.type == "mlp":
+            y = self.net(x)
+        else:
+            # [B, H*F] oldest first -> [B, H, F] -> [B, F, H] (channels = features, length = time)
+            seq = x.reshape(x.shape[0], self.history_length, self.num_features).transpose(1, 2)
+            y = self.tcn(seq)[:, :, -1]
+            y = self.head(y)
+        if self.output_scale is not None:
+            y = self.output_scale * torch.tanh(y)
+        return y.reshape(*lead, self.output_dim)
+
+
+class VelocityEstimator(HistoryNet):
+    """Base linear velocity (body frame, 3) from the estimator history. Trained with MSE (``loss``)."""
+
+    def __init__(self, input_dim: int, **cfg) -> None:
+        super().__init__(input_dim, 3, **cfg)
+
+    @staticmethod
+    def loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Mean squared error over samples and the 3 components."""
+        return F.mse_loss(pred, target.to(pred.dtype))
+
+
+class FaultClassifier(HistoryNet):
+    """Fault-class logits from the estimator history. Trained with cross entropy (``loss``)."""
+
+    def __init__(self, input_dim: int, num_classes: int, **cfg) -> None:
+        super().__init__(input_dim, num_classes, **cfg)
+        self.num_classes = int(num_classes)
+
+    @staticmethod
+    def loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Cross entropy; ``target`` holds class indices (any integer dtype, any leading shape)."""
+        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1).long())
+
+
+def build_aux_net(kind: str, input_dim: int, cfg: dict | None, num_classes: int | None = None) -> HistoryNet | None:
+    """Build the estimator (``kind="velocity"``) or the classifier (``kind="fault"``) from a config dict.
+
+    ``cfg=None`` disables the network (returns None). ``cfg={}`` gives the default MLP.
+    """
+    if cfg is None:
+        return None
+    cfg = dict(cfg)
+    if kind == "velocity":
+        return VelocityEstimator(input_dim, **cfg)
+    if kind == "fault":
+        if num_classes is None:
+            raise ValueError("FaultClassifier needs num_classes")
+        return FaultClassifier(input_dim, num_classes, **cfg)
+    raise ValueError(f"Unknown aux network kind '{kind}'")
