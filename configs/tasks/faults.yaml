@@ -8,8 +8,8 @@ faults:
   kind: zero_torque
   locked:              # brake that realises a locked joint
     kp: 200.0          # Nm/rad, toward the joint position at onset
-    kd: 4.0            # Nm s/rad
-    torque_limit: 100.0  # Nm, replaces the motor limit on locked joints
+    kd: 5.0            # Nm s/rad
+    torque_limit: 200.0  # Nm, replaces the motor limit on locked joints
   weak:
     range: [0.2, 0.6]  # torque factor, U(lo, hi) per env and episode
   onset:

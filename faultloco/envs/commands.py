@@ -56,6 +56,11 @@ class CommandManager:
         self.standing_env = self._choose_standing_envs()
         self.reset(torch.ones(num_envs, dtype=torch.bool, device=self.device))
 
+    @property
+    def command(self) -> torch.Tensor:
+        """Alias of ``commands`` [N,3]."""
+        return self.commands
+
     def _choose_standing_envs(self) -> torch.Tensor:
         """Bool [N]: envs always commanded to stand (random ids, fixed for the run)."""
         count = self.cfg["num_standing_envs"]
@@ -94,7 +99,8 @@ class CommandManager:
 
     def get_state(self) -> dict[str, torch.Tensor]:
         """Command state, for exact resume."""
-        return {"sampled": self.sampled.clone(), "commands": self.commands.clone(), "standing_env": self.standing_env.clone()}
+        keys = ("sampled", "commands", "standing_env")
+        return {k: getattr(self, k).clone() for k in keys}
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore get_state() output."""

@@ -8,15 +8,18 @@ Kinds of fault (reference.md §2 is "zero_torque"; the other two are extensions)
 - ``zero_torque``: Kp = Kd = 0, the joint is passive and keeps its engine friction/damping/armature.
 - ``locked``: the joint is held at its position at onset by a stiff brake (high PD gains toward the
   onset position with a raised torque limit; gains from config).
-- ``weak``: the motor torque (PD output and its limit) is scaled by a factor drawn per episode.
+- ``weak``: the motor torque is scaled by a factor f drawn per episode. Kp, Kd and the torque limit
+  are all multiplied by f, which scales the clipped DC-motor torque exactly by f (the clip is
+  proportional to the saturation torque), so the env needs no extra kernel input.
 
 Onset: ``reset`` (fault active from the first physics step, the paper) or ``random`` (per env a
 step drawn in [min_s, max_s]; before it the robot is healthy and every label says healthy).
 
-Step contract: call ``step(episode_length, joint_pos)`` once per policy step *before* its physics,
-with the number of steps completed since reset. A fault with onset step ``k`` acts on the physics of
-policy steps ``k, k+1, ...`` (0-based) and the labels switch in the same call, so the observation
-after step ``k`` is the first one labelled faulty. Onset 0 is applied by ``reset`` itself.
+Step contract: call ``step(episode_length, joint_pos)`` once per policy step with the number of steps
+completed since reset, before the actuator parameters for the next physics are written. A fault with
+onset step ``k`` turns on (labels and multipliers) in the first call with ``episode_length >= k``, and
+its lock position is ``joint_pos`` of that call; physics after that call sees it. Onset 0 is applied by
+``reset`` itself, so the fault acts from the first physics step (the paper).
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ DEFAULT_JOINT_POS = (0.0,) * 4 + (0.9,) * 4 + (-1.8,) * 4  # type-major, referen
 _DEFAULTS = {
     "set": "paper",
     "kind": "zero_torque",
-    "locked": {"kp": 200.0, "kd": 4.0, "torque_limit": 100.0},
+    "locked": {"kp": 200.0, "kd": 5.0, "torque_limit": 200.0},
     "weak": {"range": [0.2, 0.6]},
     "onset": {"mode": "reset", "min_s": 1.0, "max_s": 16.0, "probability": 0.5},
     "resample_on_reset": True,
@@ -227,6 +230,16 @@ def resolve_fault_set(spec: str | list) -> list[dict]:
     return out
 
 
+def _cdf(weights: list[float]) -> list[float]:
+    """Cumulative shares, exactly 1.0 from the last positive weight on (so u < 1 never passes it)."""
+    total, acc, out = sum(weights), 0.0, []
+    last = max(i for i, w in enumerate(weights) if w > 0)
+    for i, w in enumerate(weights):
+        acc += w
+        out.append(1.0 if i >= last else acc / total)
+    return out
+
+
 class FaultManager:
     """Samples a fault pattern per env, applies its onset and exposes labels and actuator multipliers.
 
@@ -282,8 +295,9 @@ class FaultManager:
         kinds = [e["kind"] or self.cfg["kind"] for e in entries]
         self.class_kinds = kinds
         dev = self.device
-        w = torch.tensor([e["weight"] for e in entries], dtype=torch.float, device=dev)
-        self.class_weights = w / w.sum()
+        weights = [e["weight"] for e in entries]
+        self.class_weights = torch.tensor([w / sum(weights) for w in weights], dtype=torch.float, device=dev)
+        self._class_cdf = torch.tensor(_cdf(weights), dtype=torch.float, device=dev)
         self.class_masks = torch.tensor([p.mask for p in pats], dtype=torch.bool, device=dev)
         self.class_experts = torch.tensor([p.expert for p in pats], dtype=torch.long, device=dev)
         self.class_kind_ids = torch.tensor([FAULT_KINDS.index(k) for k in kinds], dtype=torch.long, device=dev)
@@ -332,6 +346,11 @@ class FaultManager:
         return list(EXPERT_NAMES[: self._num_experts])
 
     @property
+    def expert_scheduled(self) -> torch.Tensor:
+        """Alias of ``episode_expert``: expert of the sampled pattern, also before its onset."""
+        return self.episode_expert
+
+    @property
     def lock_kp(self) -> float:
         """Brake stiffness of locked joints (Nm/rad)."""
         return float(self.cfg["locked"]["kp"])
@@ -348,8 +367,12 @@ class FaultManager:
 
     # ---------------------------------------------------------------- sampling
     def _sample_classes(self) -> torch.Tensor:
-        """A class per env from the set weights (all envs; the caller masks)."""
-        cls = torch.multinomial(self.class_weights, self.num_envs, replacement=True, generator=self.generator)
+        """A class per env from the set weights (all envs; the caller masks).
+
+        Inverse-CDF sampling: torch.multinomial checks its input with a host sync.
+        """
+        u = torch.rand(self.num_envs, device=self.device, generator=self.generator)
+        cls = torch.searchsorted(self._class_cdf, u, right=True)
         if self._fixed_class is not None:
             cls = torch.full_like(cls, self._fixed_class)
         return cls
@@ -406,10 +429,11 @@ class FaultManager:
         passive = failed & (kind != FAULT_KINDS.index("weak"))
         weak = failed & (kind == FAULT_KINDS.index("weak"))
         one = torch.ones((), device=self.device)
+        weak_mult = torch.where(weak, self.weak_factor[:, None], one)
         self.joint_health.copy_((~failed).float())
-        self.kp_mult.copy_((~passive).float())
-        self.kd_mult.copy_((~passive).float())
-        self.torque_mult.copy_(torch.where(weak, self.weak_factor[:, None], one))
+        self.kp_mult.copy_(torch.where(passive, 0.0, weak_mult))
+        self.kd_mult.copy_(self.kp_mult)
+        self.torque_mult.copy_(weak_mult)
         self.lock_mask.copy_(failed & (kind == FAULT_KINDS.index("locked")))
         self.leg_ok.copy_((~failed).view(-1, len(JOINT_TYPES), NUM_LEGS).all(dim=1))
         self.num_legs_down.copy_((~self.leg_ok).sum(dim=1))
@@ -424,8 +448,8 @@ class FaultManager:
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Effective (kp, kd, target, torque_limit) [N,12] from the randomised healthy ones.
 
-        Zero-torque joints get zero gains, weak ones a scaled torque limit (the actuator kernel also
-        multiplies its PD torque by torque_mult), locked ones the brake gains toward lock_pos.
+        Zero-torque joints get zero gains, weak ones gains and limit scaled by their factor (= torque
+        scaled by it), locked ones the brake gains and limit toward lock_pos.
         """
         lock = self.lock_mask
         kp = torch.where(lock, self.lock_kp, kp * self.kp_mult)

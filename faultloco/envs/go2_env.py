@@ -27,8 +27,9 @@ from faultloco.envs.commands import CommandManager
 from faultloco.envs.contacts import FootTimers
 from faultloco.envs.curriculum import TerrainCurriculum
 from faultloco.envs.faults import FaultManager
-from faultloco.envs.math import quat_rotate_inverse, rotate_xy, yaw_of
-from faultloco.envs.observations import ObservationManager, height_scan_points, pose_scan_points
+from faultloco.envs.math import quat_rotate, quat_rotate_inverse, rotate_xy, yaw_of
+from faultloco.envs.terminations import time_out
+from faultloco.envs.observations import ObservationManager, pose_scan_points
 from faultloco.envs.randomization import DomainRandomizer
 from faultloco.envs.rewards import RewardManager
 from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
@@ -37,7 +38,7 @@ from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
 
 ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range"}
-ROBOT_KEYS = {"kp", "kd", "brake_kp", "brake_kd", "brake_torque"}
+ROBOT_KEYS = {"kp", "kd"}
 ACTION_KEYS = {"clip", "ema_alpha", "scale"}
 TOP_KEYS = {
     "sim", "terrain", "env", "robot", "actions", "observations", "rewards", "faults", "commands",
@@ -91,61 +92,77 @@ class FaultLocoEnv(VecEnv):
         self.index = go2.RobotIndex.from_model(mjm)
         ix = self.index
         layout = ActuatorLayout(
-            qpos_adr=list(ix.joint_qpos_adr),
-            dof_adr=list(ix.joint_dof_adr),
-            actuator_id=list(ix.actuator_id),
-            velocity_limit=list(go2.VELOCITY_LIMIT_TYPE_MAJOR),
+            qpos_adr=ix.qpos_adr.tolist(),
+            dof_adr=ix.qvel_adr.tolist(),
+            actuator_id=ix.actuator_ids.tolist(),
+            velocity_limit=go2.VELOCITY_LIMITS_TYPE_MAJOR.tolist(),
         )
         # Contact bodies watched by the peak-force kernel: base, hips, thighs, calves (the 13 of StepState), feet.
-        self._contact_bodies = [ix.base_body] + list(ix.hip_bodies) + list(ix.thigh_bodies) + list(
-            ix.calf_bodies
-        ) + list(ix.foot_bodies)
+        self._contact_bodies = ix.body_contact_ids.tolist() + ix.foot_body_ids.tolist()
         self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies)
+        # device-side index tensors, built once (indexing with numpy arrays would copy them every step)
+        as_idx = lambda a: torch.as_tensor(a, dtype=torch.long, device=self.device)  # noqa: E731
+        self._i_qpos, self._i_qvel = as_idx(ix.qpos_adr), as_idx(ix.qvel_adr)
+        self._i_foot_sites, self._i_foot_bodies = as_idx(ix.foot_site_ids), as_idx(ix.foot_body_ids)
+        self._i_hips, self._i_thighs = as_idx(ix.hip_body_ids), as_idx(ix.thigh_body_ids)
+        self._base = int(ix.base_body_id)
         self.mjm = mjm
         self.terrain_heights = self.terrain.to(self.device)
 
     def _build_managers(self, cfg: dict) -> None:
         n, dev, g = self.num_envs, self.device, self.generator
-        self.faults = FaultManager(cfg.get("faults", {}), n, dev, g)
-        self.num_experts = self.faults.num_experts
-        self.num_fault_classes = self.faults.num_fault_classes
-        self.commands = CommandManager(cfg.get("commands", {}), n, dev, g)
-        self.terminations = TerminationManager(cfg.get("terminations", {}))
-        self.curriculum = TerrainCurriculum(
-            cfg.get("curriculum", {}), n, self.terrain.num_rows, self.terrain.num_cols, dev, g
-        )
-        obs_cfg = cfg.get("observations", {})
-        self.observations = ObservationManager(obs_cfg, n, dev, self.num_experts, generator=g)
-        self.rewards = RewardManager(cfg.get("rewards", {}), n, dev, self.step_dt)
-        nominal = self._nominal_parameters()
-        self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, nominal)
-
         robot_cfg = dict(cfg.get("robot", {}))
         check_keys(robot_cfg, ROBOT_KEYS, "task config section 'robot'")
         self.kp_nominal = float(robot_cfg.get("kp", 20.0))
         self.kd_nominal = float(robot_cfg.get("kd", 1.5))
-        self.brake_kp = float(robot_cfg.get("brake_kp", 200.0))
-        self.brake_kd = float(robot_cfg.get("brake_kd", 5.0))
-        self.brake_torque = float(robot_cfg.get("brake_torque", 200.0))
         act_cfg = dict(cfg.get("actions", {}))
         check_keys(act_cfg, ACTION_KEYS, "task config section 'actions'")
         self.action_clip = float(act_cfg.get("clip", 3.0))
         self.ema_alpha = float(act_cfg.get("ema_alpha", 0.8))
         self.action_scale = float(act_cfg.get("scale", 0.5))
 
+        self.faults = FaultManager(
+            cfg.get("faults", {}), n, dev, g, step_dt=self.step_dt,
+            default_joint_pos=go2.DEFAULT_JOINT_POS_TYPE_MAJOR,
+        )
+        self.num_experts = self.faults.num_experts
+        self.num_fault_classes = self.faults.num_fault_classes
+        self.commands = CommandManager(cfg.get("commands", {}), n, dev, g)
+        self.terminations = TerminationManager(cfg.get("terminations", {}))
+        self.curriculum = TerrainCurriculum(
+            cfg.get("curriculum", {}), n, self.terrain.num_rows, self.terrain.num_cols, dev, g,
+            tile_size=self.terrain.tile_size,
+        )
+        self.curriculum.bind_fault_classes(self.faults.class_names)
+        self.observations = ObservationManager(cfg.get("observations", {}), n, dev, self.num_experts, generator=g)
+        self.rewards = RewardManager(
+            cfg.get("rewards", {}), n, dev, self.step_dt, episode_length_s=self.max_episode_length * self.step_dt
+        )
+        self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, self._nominal_parameters())
         self._pose_points = pose_scan_points().to(dev)
-        scan = self.observations.height_scan_cfg if hasattr(self.observations, "height_scan_cfg") else None
-        self._scan_points = height_scan_points(**scan).to(dev) if scan else torch.zeros(0, 2, device=dev)
+        self._scan_points = self.observations.height_scan_points() if self.observations.height_scan_dim else (
+            torch.zeros(0, 2, device=dev)
+        )
 
-    def _nominal_parameters(self) -> dict[str, torch.Tensor]:
-        """Per-world model fields as built (the randomizer scales these)."""
-        f = self.sim.model_fields
-        return {name: f[name][0].clone() for name in f}
+    def _nominal_parameters(self) -> dict:
+        """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
+        f, ix = self.sim.model_fields, self.index
+        self._i_massive = torch.as_tensor(ix.body_contact_ids, dtype=torch.long, device=self.device)
+        self._i_dofs = torch.as_tensor(ix.qvel_adr, dtype=torch.long, device=self.device)
+        self._nominal_inertia = f["body_inertia"][0, self._i_massive].clone()
+        return {
+            "body_mass": f["body_mass"][0, self._i_massive].clone(),
+            "base_body_index": 0,
+            "base_com": f["body_ipos"][0, self._base].clone(),
+            "joint_frictionloss": f["dof_frictionloss"][0, self._i_dofs].clone(),
+            "joint_damping": f["dof_damping"][0, self._i_dofs].clone(),
+            "joint_armature": f["dof_armature"][0, self._i_dofs].clone(),
+        }
 
     def _allocate_buffers(self) -> None:
         n, dev = self.num_envs, self.device
-        self.default_joint_pos = torch.tensor(go2.DEFAULT_JOINT_POS_TYPE_MAJOR, device=dev, dtype=torch.float32)
-        self.saturation_nominal = torch.tensor(go2.TORQUE_LIMIT_TYPE_MAJOR, device=dev, dtype=torch.float32)
+        self.default_joint_pos = go2.DEFAULT_JOINT_POS_TYPE_MAJOR.to(dev)
+        self.saturation_nominal = go2.TORQUE_LIMITS_TYPE_MAJOR.to(dev)
         self.episode_length = torch.zeros(n, dtype=torch.long, device=dev)
         self.actions = torch.zeros(n, 12, device=dev)
         self.prev_actions = torch.zeros(n, 12, device=dev)
@@ -154,12 +171,14 @@ class FaultLocoEnv(VecEnv):
         self.kp_scale = torch.ones(n, 12, device=dev)
         self.kd_scale = torch.ones(n, 12, device=dev)
         self.spawn_xy = torch.zeros(n, 2, device=dev)
+        self.ext_force_b = torch.zeros(n, 3, device=dev)
+        self.ext_torque_b = torch.zeros(n, 3, device=dev)
         self.feet = FootTimers(n, 4, dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
         self.extras: dict = {"log": {}}
         ix = self.index
         self._qpos_home = torch.tensor(self.mjm.qpos0, dtype=torch.float32, device=dev)
-        self._qpos_home[ix.joint_qpos_adr] = self.default_joint_pos
+        self._qpos_home[ix.qpos_adr.tolist()] = self.default_joint_pos
         self.state = StepState.zeros(n, dev, height_scan_dim=self._scan_points.shape[0], dt=self.step_dt)
 
     # ------------------------------------------------------------------ VecEnv API
@@ -177,6 +196,7 @@ class FaultLocoEnv(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.extras = {"log": {}}
         self._apply_actions(actions.to(self.device))
+        self._apply_external_wrench()
         self.sim.step()
         nonfinite = self.sim.nonfinite_worlds()
         self._sanitize(nonfinite)
@@ -190,7 +210,7 @@ class FaultLocoEnv(VecEnv):
 
         terminated, term_log = self.terminations.compute(self.state)
         terminated = terminated | nonfinite
-        time_outs = self.episode_length >= self.max_episode_length
+        time_outs = time_out(self.episode_length, self.max_episode_length)
         dones = terminated | time_outs
         rewards = self.rewards.compute(self.state)
         rewards = torch.where(nonfinite, torch.zeros_like(rewards), rewards)
@@ -220,16 +240,46 @@ class FaultLocoEnv(VecEnv):
         self.sim.target.copy_(torch.where(f.lock_mask, f.lock_pos, target))
 
     def _write_actuator_gains(self) -> None:
-        """Randomized gains x fault multipliers; locked joints become brakes; weak motors get scaled limits."""
-        f = self.faults
-        kp = self.kp_nominal * self.kp_scale * f.kp_mult
-        kd = self.kd_nominal * self.kd_scale * f.kd_mult
-        limit = self.saturation_nominal * f.torque_mult
-        self.sim.kp.copy_(torch.where(f.lock_mask, torch.full_like(kp, self.brake_kp), kp))
-        self.sim.kd.copy_(torch.where(f.lock_mask, torch.full_like(kd, self.brake_kd), kd))
-        brake = torch.full_like(limit, self.brake_torque)
-        self.sim.saturation.copy_(torch.where(f.lock_mask, brake, limit))
-        self.sim.effort_limit.copy_(torch.where(f.lock_mask, brake, limit))
+        """Randomized gains x fault multipliers into the actuator kernel's arrays (see FaultManager.apply_actuator)."""
+        kp = self.kp_nominal * self.kp_scale
+        kd = self.kd_nominal * self.kd_scale
+        limit = self.saturation_nominal.expand_as(kp)
+        kp, kd, _, limit = self.faults.apply_actuator(kp, kd, self.sim.target, limit)
+        self.sim.kp.copy_(kp)
+        self.sim.kd.copy_(kd)
+        self.sim.saturation.copy_(limit)
+        self.sim.effort_limit.copy_(limit)
+
+    def _apply_randomization(self, mask: torch.Tensor, startup: bool) -> None:
+        """Write the randomizer's per-env values into the model (masses/COM/friction only at startup)."""
+        v = self.randomizer.values()
+        f, m = self.sim.model_fields, mask.unsqueeze(-1)
+        if startup:
+            ix = self.index
+            friction = f["geom_friction"]
+            robot_geoms = torch.as_tensor(ix.collision_geom_ids, device=self.device)
+            feet = torch.as_tensor(ix.foot_geom_ids, device=self.device)
+            if self.randomizer._on("friction"):
+                friction[:, robot_geoms, 0] = v["body_friction"].unsqueeze(-1)
+                friction[:, feet, 0] = v["foot_friction"]
+            f["body_mass"][:, self._i_massive] = v["body_mass"]
+            f["body_inertia"][:, self._i_massive] = self._nominal_inertia * v["body_inertia_scale"].unsqueeze(-1)
+            f["body_ipos"][:, self._base] = v["base_com"]
+            self.sim.set_constants()
+        for name in ("frictionloss", "damping", "armature"):
+            field = f[f"dof_{name}"]
+            field[:, self._i_dofs] = torch.where(m, v[f"joint_{name}"], field[:, self._i_dofs])
+        self.kp_scale.copy_(torch.where(m, v["kp_scale"], self.kp_scale))
+        self.kd_scale.copy_(torch.where(m, v["kd_scale"], self.kd_scale))
+        self.sim.delay.copy_(torch.where(mask, v["torque_delay"].to(self.sim.delay.dtype), self.sim.delay))
+        self.ext_force_b.copy_(torch.where(m, v["ext_force_b"], self.ext_force_b))
+        self.ext_torque_b.copy_(torch.where(m, v["ext_torque_b"], self.ext_torque_b))
+
+    def _apply_external_wrench(self) -> None:
+        """The episode's constant base-frame wrench, rotated into the world frame for xfrc_applied."""
+        quat = self.sim.qpos[:, 3:7]
+        self.sim.xfrc_applied[:, self._base, 0:3] = quat_rotate(quat, self.ext_force_b)
+        self.sim.xfrc_applied[:, self._base, 3:6] = quat_rotate(quat, self.ext_torque_b)
 
     # ------------------------------------------------------------------ state
     def _update_state(self, advance_timers: bool) -> None:
@@ -243,8 +293,8 @@ class FaultLocoEnv(VecEnv):
         gravity = torch.tensor([0.0, 0.0, -1.0], device=self.device).expand_as(s.base_lin_vel_b)
         s.projected_gravity_b = quat_rotate_inverse(quat, gravity)
         s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
-        s.joint_pos = qpos[:, ix.joint_qpos_adr]
-        joint_vel = qvel[:, ix.joint_dof_adr]
+        s.joint_pos = qpos[:, self._i_qpos]
+        joint_vel = qvel[:, self._i_qvel]
         if advance_timers:
             s.joint_acc = (joint_vel - self.prev_joint_vel) / self.step_dt
             self.prev_joint_vel.copy_(joint_vel)
@@ -255,9 +305,9 @@ class FaultLocoEnv(VecEnv):
         s.commands = self.commands.command
         s.should_move = self.commands.should_move
 
-        foot_pos = sim.site_xpos[:, ix.foot_sites]
+        foot_pos = sim.site_xpos[:, self._i_foot_sites]
         s.foot_pos_w = foot_pos
-        s.foot_vel_w = self._point_velocity(ix.foot_bodies, foot_pos)
+        s.foot_vel_w = self._point_velocity(self._i_foot_bodies, foot_pos)
         peak = sim.peak_contact_force
         s.foot_contact = peak[:, 13:17] > 1.0
         s.foot_force_w = sim.contact_force[:, 13:17]
@@ -268,9 +318,9 @@ class FaultLocoEnv(VecEnv):
         s.last_air_time, s.last_contact_time = self.feet.last_air_time, self.feet.last_contact_time
         s.foot_swing_peak_z = self.feet.swing_peak_z
         s.foot_terrain_h = self.terrain_heights.height_at(foot_pos[..., :2])
-        s.hip_pos_w = sim.xpos[:, ix.hip_bodies]
-        s.thigh_pos_w = sim.xpos[:, ix.thigh_bodies]
-        s.com_pos_w = sim.subtree_com[:, ix.base_body]
+        s.hip_pos_w = sim.xpos[:, self._i_hips]
+        s.thigh_pos_w = sim.xpos[:, self._i_thighs]
+        s.com_pos_w = sim.subtree_com[:, self._base]
         yaw = yaw_of(quat)
         s.pose_scan_h = self._scan(self._pose_points, s.base_pos_w, yaw)
         if self._scan_points.shape[0] > 0:
@@ -288,47 +338,47 @@ class FaultLocoEnv(VecEnv):
         xy = base_pos[:, None, :2] + rotate_xy(points[None], yaw[:, None])
         return self.terrain_heights.height_at(xy)
 
-    def _point_velocity(self, bodies: list[int], points: torch.Tensor) -> torch.Tensor:
+    def _point_velocity(self, bodies: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """World velocity of points fixed to bodies, from MuJoCo's com-based cvel (rot:lin at the root's COM)."""
         cvel = self.sim.cvel[:, bodies]
-        root_com = self.sim.subtree_com[:, self.index.base_body].unsqueeze(1)
+        root_com = self.sim.subtree_com[:, self._base].unsqueeze(1)
         return cvel[..., 3:6] + torch.cross(cvel[..., 0:3], points - root_com, dim=-1)
 
     # ------------------------------------------------------------------ resets
     def _reset_all(self) -> None:
         everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        self.randomizer.apply_startup(self)
-        self._reset_envs(everyone, None)
+        self._apply_randomization(everyone, startup=True)
+        self.faults.reset(everyone)
+        self.curriculum.reset_levels(everyone, self.faults.episode_expert, self.faults.pattern)
+        self._reset_envs(everyone, None, first=True)
         self.sim.refresh()
         self._update_state(advance_timers=False)
         self._obs = self.observations.compute(self.state)
 
-    def _reset_envs(self, mask: torch.Tensor, term_log: dict | None) -> None:
+    def _reset_envs(self, mask: torch.Tensor, term_log: dict | None, first: bool = False) -> None:
         """Reset the masked envs in place (no host sync; unmasked envs are untouched)."""
         log = self.extras["log"]
         if term_log is not None:
             log.update(self.rewards.reset(mask))
-            denom = mask.sum().clamp(min=1).float()
-            for name, flags in term_log.items():
-                log[f"Episode_Termination/{name}"] = (flags & mask).sum().float() / denom
-        # terrain level from the distance walked, then faults (their level caps) and spawn
-        distance = torch.linalg.norm(self.state.base_pos_w[:, :2] - self.spawn_xy, dim=-1)
-        speed = torch.linalg.norm(self.commands.command[:, :2], dim=-1)
-        episode_time = self.episode_length.float() * self.step_dt
-        self.faults.reset(mask)
-        self.curriculum.update(mask, distance, speed, episode_time, self.faults.expert_scheduled)
+            log.update(self.terminations.log(term_log, mask))
+        if not first:
+            # terrain level from the distance walked in the ending episode, capped by the next episode's fault
+            distance = torch.linalg.norm(self.state.base_pos_w[:, :2] - self.spawn_xy, dim=-1)
+            speed = torch.linalg.norm(self.commands.command[:, :2], dim=-1)
+            episode_time = self.episode_length.float() * self.step_dt
+            self.faults.reset(mask)
+            self.curriculum.update(mask, distance, speed, episode_time, self.faults.episode_expert, self.faults.pattern)
         log["Curriculum/terrain_level"] = self.curriculum.mean_level
-        origin = self.terrain_heights.origins(self.curriculum.levels, self.curriculum.cols)
-        offset = (torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1)
+        origin = self.terrain.tile_origins_t[self.curriculum.levels, self.curriculum.cols]
+        offset = torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1
         xy = origin[:, :2] + offset * self.spawn_xy_range
-        ground = self.terrain_heights.height_at(xy)
+        ground = self.terrain.height_at(xy)
         yaw = (torch.rand(self.num_envs, device=self.device, generator=self.generator) * 2 - 1) * math.pi
         qpos = self._qpos_home.expand(self.num_envs, -1).clone()
         qpos[:, 0:2] = xy
         qpos[:, 2] = ground + self.init_height
         qpos[:, 3:7] = _quat_from_yaw(yaw)
-        qvel = torch.zeros_like(self.sim.qvel)
-        self.sim.reset_worlds(mask, qpos, qvel)
+        self.sim.reset_worlds(mask, qpos, torch.zeros_like(self.sim.qvel))
         self.spawn_xy.copy_(torch.where(mask.unsqueeze(-1), xy, self.spawn_xy))
 
         m = mask.unsqueeze(-1)
@@ -336,7 +386,8 @@ class FaultLocoEnv(VecEnv):
             buf.masked_fill_(m, 0.0)
         self.episode_length.masked_fill_(mask, 0)
         self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
-        self.randomizer.apply_reset(self, mask)
+        self.randomizer.sample_reset(mask)
+        self._apply_randomization(mask, startup=False)
         self._write_actuator_gains()
         self.commands.reset(mask)
         self.observations.reset(mask)

@@ -21,6 +21,14 @@ def quat_rotate_inverse(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return v * (2.0 * w * w - 1.0) - 2.0 * w * uv + 2.0 * u * (u * v).sum(-1, keepdim=True)
 
 
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate frame-`q` vectors `v` [..., 3] into the world frame (applies R(q))."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    uv = torch.cross(u, v, dim=-1)
+    return v * (2.0 * w * w - 1.0) + 2.0 * w * uv + 2.0 * u * (u * v).sum(-1, keepdim=True)
+
+
 def roll_pitch_yaw(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Z-Y-X Euler angles of `q`, each in (-pi, pi] (pitch in [-pi/2, pi/2]; positive pitch = nose down)."""
     w, x, y, z = q.unbind(-1)

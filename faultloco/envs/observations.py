@@ -185,11 +185,12 @@ def pose_scan(s: StepState, offset: float = 0.5, clip: float = 1.0) -> torch.Ten
 
 @obs_term
 def fault_onehot(s: StepState, num_classes: int = 4, index: str = "expert") -> torch.Tensor:
-    """One-hot float [N, K] of `s.expert` (or `s.fault_class` with index='fault_class')."""
+    """One-hot float [N, K] of `s.expert` (or `s.fault_class` with index='fault_class'); out-of-range -> zeros."""
     if index not in ("expert", "fault_class"):
         raise ValueError(f"fault_onehot: index must be 'expert' or 'fault_class', got {index!r}")
-    idx = getattr(s, index).clamp(0, num_classes - 1)
-    return torch.nn.functional.one_hot(idx, num_classes).to(s.base_pos_w.dtype)
+    idx = getattr(s, index)
+    classes = torch.arange(num_classes, device=idx.device)
+    return (idx[:, None] == classes).to(s.base_pos_w.dtype)  # comparison, not F.one_hot: no range-check sync
 
 
 @label_term

@@ -46,6 +46,18 @@ def _masked_sq_sum(x: torch.Tensor, s: StepState) -> torch.Tensor:
     return (x * s.joint_health).square().sum(-1)
 
 
+_CONSTANTS: dict[tuple, torch.Tensor] = {}
+
+
+def _const(values: tuple, like: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """A small constant on `like`'s device, built once (no host-to-device copy per step)."""
+    dtype = dtype or like.dtype
+    key = (values, like.device, dtype)
+    if key not in _CONSTANTS:
+        _CONSTANTS[key] = torch.tensor(values, dtype=dtype, device=like.device)
+    return _CONSTANTS[key]
+
+
 def _exp_kernel(err_sq: torch.Tensor, scale: float) -> torch.Tensor:
     """exp(-err^2 / scale): the tracking kernel (scale is the denominator itself, as in the reference)."""
     return torch.exp(-err_sq / scale)
@@ -261,14 +273,13 @@ def feet_to_hip_distance(s: StepState, offset_y: float = 0.095, offset_x: float 
     """
     rel_w = s.foot_pos_w[..., :2] - s.hip_pos_w[..., :2]  # [N,4,2]
     rel = rotate_xy(rel_w, -yaw_of(s.base_quat_w)[:, None])
-    sign_x = rel.new_tensor([1.0, 1.0, -1.0, -1.0])
-    sign_y = rel.new_tensor([1.0, -1.0, 1.0, -1.0])
-    err = rel - torch.stack((sign_x * offset_x, sign_y * offset_y), dim=-1)
+    target = _const(((offset_x, offset_y), (offset_x, -offset_y), (-offset_x, offset_y), (-offset_x, -offset_y)), rel)
+    err = rel - target
     return -(err.norm(dim=-1) * _leg_ok(s)).sum(-1)
 
 
 # Vertices of the support triangle when leg i is down: the other three legs.
-_TRIANGLES = torch.tensor([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+_TRIANGLES = ((1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2))
 
 
 def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -296,7 +307,7 @@ def com_support_polygon(s: StepState, margin: float = 0.03) -> torch.Tensor:
     Defined only with exactly one leg down; 0 otherwise (and for degenerate triangles).
     """
     down_leg = (~s.leg_ok).to(torch.int8).argmax(-1)  # first failed leg
-    tri_idx = _TRIANGLES.to(s.leg_ok.device)[down_leg]  # [N,3]
+    tri_idx = _const(_TRIANGLES, down_leg, torch.long)[down_leg]  # [N,3]
     tri = torch.gather(s.foot_pos_w[..., :2], 1, tri_idx[..., None].expand(-1, -1, 2))
     dist = _edge_distances(s.com_pos_w[:, :2], tri)
     inside = (dist >= margin).all(-1) & (s.num_legs_down == 1)  # nan compares False

@@ -170,7 +170,11 @@ class RobotIndex:
             robot_bodies.add(b)
             stack.extend(int(c) for c in np.nonzero(m.body_parentid == b)[0] if c != b)
         colliders = np.array(
-            [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies and (m.geom_contype[g] or m.geom_conaffinity[g])],
+            [
+                g
+                for g in range(m.ngeom)
+                if m.geom_bodyid[g] in robot_bodies and (m.geom_contype[g] or m.geom_conaffinity[g])
+            ],
             dtype=np.int64,
         )
 

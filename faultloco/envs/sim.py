@@ -99,6 +99,7 @@ class Simulation:
         self.cfg = cfg
         self.num_worlds = num_worlds
         self.torch_device = torch.device(device)
+        wp.config.quiet = True
         wp.init()
         self.wp_device = wp.device_from_torch(self.torch_device)
         self.decimation = cfg.decimation

@@ -115,6 +115,10 @@ class TerminationManager:
             terminated = terminated | flag
         return terminated, flags
 
+    def compute(self, s: StepState) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Same as calling the manager."""
+        return self(s)
+
     @staticmethod
     def log(flags: dict[str, torch.Tensor], done: torch.Tensor) -> dict[str, torch.Tensor]:
         """'Episode_Termination/<name>': number of finished envs ended by each term (0-d tensors)."""

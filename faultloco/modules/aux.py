@@ -28,15 +28,16 @@ from rsl_rl.utils import resolve_nn_activation
 __all__ = ["CausalConv1d", "TemporalBlock", "HistoryNet", "VelocityEstimator", "FaultClassifier", "build_aux_net"]
 
 
-class CausalConv1d(nn.Conv1d):
+class CausalConv1d(nn.Module):
     """1-D convolution padded on the left only, so output step t sees inputs <= t. Output length = input length."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, dilation: int = 1) -> None:
-        super().__init__(in_channels, out_channels, kernel_size, dilation=dilation, padding=0)
+        super().__init__()
+        self.conv = nn.Conv1d(in_channels, out_channels, kernel_size, dilation=dilation)
         self.left_pad = (kernel_size - 1) * dilation
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return super().forward(F.pad(x, (self.left_pad, 0)))
+        return self.conv(F.pad(x, [self.left_pad, 0]))
 
 
 class TemporalBlock(nn.Module):
@@ -53,6 +54,38 @@ class TemporalBlock(nn.Module):
         y = self.act(self.conv1(x))
         y = self.act(self.conv2(y))
         return self.act(y + self.downsample(x))
+
+
+class _TCNTrunk(nn.Module):
+    """``[B, H*F]`` (oldest first) -> ``[B, F, H]`` -> temporal blocks -> last step -> fc -> out."""
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        history_length: int,
+        channels: int,
+        kernel_size: int,
+        dilations: list[int],
+        fc_dim: int,
+        activation: str,
+    ) -> None:
+        super().__init__()
+        if input_dim % history_length != 0:
+            raise ValueError(f"tcn: estimator input dim {input_dim} is not a multiple of history_length {history_length}")
+        self.history_length = int(history_length)
+        self.num_features = input_dim // history_length
+        blocks = []
+        in_ch = self.num_features
+        for d in dilations:
+            blocks.append(TemporalBlock(in_ch, channels, kernel_size, int(d), activation))
+            in_ch = channels
+        self.blocks = nn.Sequential(*blocks)
+        self.head = MLP(channels, output_dim, [fc_dim], activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        seq = x.reshape(x.shape[0], self.history_length, self.num_features).transpose(1, 2)
+        return self.head(self.blocks(seq)[:, :, -1])
 
 
 class HistoryNet(nn.Module):
@@ -77,39 +110,23 @@ class HistoryNet(nn.Module):
         self.output_dim = int(output_dim)
         self.type = type
         self.history_length = int(history_length)
-        self.output_scale = output_scale
+        self.use_output_scale = output_scale is not None
+        self.output_scale = float(output_scale) if output_scale is not None else 1.0
         if type == "mlp":
-            self.net = MLP(self.input_dim, self.output_dim, list(hidden_dims), activation)
+            self.body: nn.Module = MLP(self.input_dim, self.output_dim, list(hidden_dims), activation)
         elif type == "tcn":
-            if self.input_dim % self.history_length != 0:
-                raise ValueError(
-                    f"tcn: estimator input dim {self.input_dim} is not a multiple of history_length "
-                    f"{self.history_length}"
-                )
-            self.num_features = self.input_dim // self.history_length
-            blocks = []
-            in_ch = self.num_features
-            for d in dilations:
-                blocks.append(TemporalBlock(in_ch, channels, kernel_size, int(d), activation))
-                in_ch = channels
-            self.tcn = nn.Sequential(*blocks)
-            self.head = MLP(channels, self.output_dim, [fc_dim], activation)
+            self.body = _TCNTrunk(
+                self.input_dim, self.output_dim, self.history_length, channels, kernel_size, list(dilations), fc_dim,
+                activation,
+            )  # fmt: skip
         else:
             raise ValueError(f"Unknown aux network type '{type}'. Use 'mlp' or 'tcn'.")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        lead = x.shape[:-1]
-        x = x.reshape(-1, self.input_dim)
-        if self.type == "mlp":
-            y = self.net(x)
-        else:
-            # [B, H*F] oldest first -> [B, H, F] -> [B, F, H] (channels = features, length = time)
-            seq = x.reshape(x.shape[0], self.history_length, self.num_features).transpose(1, 2)
-            y = self.tcn(seq)[:, :, -1]
-            y = self.head(y)
-        if self.output_scale is not None:
+        y = self.body(x.reshape(-1, self.input_dim))
+        if self.use_output_scale:
             y = self.output_scale * torch.tanh(y)
-        return y.reshape(*lead, self.output_dim)
+        return y.reshape(list(x.shape[:-1]) + [self.output_dim])
 
 
 class VelocityEstimator(HistoryNet):

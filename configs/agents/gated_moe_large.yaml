@@ -1,0 +1,56 @@
+# Ablation: dense MoE with a learned softmax gate on the encoder latent (no fault label, no classifier),
+# "Large" actor [128, 128, 128]: encoder [128, 128] + per-expert head [128] -> 12.
+num_steps_per_env: 24
+save_interval: 50
+check_for_nan: true
+logger: tensorboard
+obs_groups:
+  actor: [policy]
+  critic: [critic]
+algorithm:
+  class_name: faultloco.runners:FaultPPO
+  num_learning_epochs: 5
+  num_mini_batches: 4
+  clip_param: 0.2
+  gamma: 0.99
+  lam: 0.95
+  value_loss_coef: 1.0
+  entropy_coef: 0.005
+  learning_rate: 1.0e-3
+  max_grad_norm: 1.0
+  optimizer: adam
+  use_clipped_value_loss: true
+  schedule: adaptive
+  desired_kl: 0.01
+  normalize_advantage_per_mini_batch: false
+  aux_loss_coefs: {vel_est: 1.0, load_balance: 0.01, gate_entropy: 0.0}
+  log_aux_metrics: true
+actor:
+  class_name: faultloco.modules:GatedMoEActor
+  num_experts: auto
+  encoder_hidden_dims: [128, 128]
+  expert_hidden_dims: [128]
+  gate_hidden_dims: []       # linear gate on the latent
+  top_k: null                # e.g. 1 or 2: keep the top-k gate weights, renormalised
+  activation: elu
+  obs_normalization: false
+  distribution_cfg: {class_name: GaussianDistribution, init_std: 1.0, std_type: scalar}
+  velocity_input: "true"
+  velocity_schedule: [12000, 16000]
+  eval_velocity_input: estimator
+  vel_obs_slice: [0, 3]
+  estimator_cfg: {type: mlp, hidden_dims: [128, 128, 128], activation: relu}
+  classifier_cfg: null
+  history_length: 5
+  aux_obs_normalization: true
+  estimator_group: estimator
+  vel_label_group: base_lin_vel
+critic:
+  # always [128, 128, 128] (paper: the critic is the same for every actor size), routed by the expert label
+  class_name: faultloco.modules:MoECritic
+  num_experts: auto
+  encoder_hidden_dims: [128, 128]
+  expert_hidden_dims: [128]
+  activation: elu
+  obs_normalization: false
+  expert_group: expert

@@ -1,0 +1,76 @@
+# Fault-aware MoE actor-critic, paper "Medium" actor [64, 64, 64]:
+# shared encoder [64, 64] + per-expert head [64] -> d_k outputs (reference.md §7.1 "backbone" split).
+num_steps_per_env: 24
+save_interval: 50
+check_for_nan: true
+logger: tensorboard
+obs_groups:
+  actor: [policy]
+  critic: [critic]
+algorithm:
+  class_name: faultloco.runners:FaultPPO
+  num_learning_epochs: 5
+  num_mini_batches: 4
+  clip_param: 0.2
+  gamma: 0.99
+  lam: 0.95
+  value_loss_coef: 1.0
+  entropy_coef: 0.005
+  learning_rate: 1.0e-3
+  max_grad_norm: 1.0
+  optimizer: adam
+  use_clipped_value_loss: true
+  schedule: adaptive
+  desired_kl: 0.01
+  normalize_advantage_per_mini_batch: false
+  aux_loss_coefs: {vel_est: 1.0, fault_cls: 1.0}
+  log_aux_metrics: true
+actor:
+  class_name: faultloco.modules:MoEActor
+  num_experts: auto          # FaultLocoRunner fills it from env.num_experts
+  num_fault_classes: auto    # ... and from env.num_fault_classes
+  encoder_hidden_dims: [64, 64]
+  expert_hidden_dims: [64]
+  activation: elu
+  obs_normalization: false
+  distribution_cfg:
+    class_name: faultloco.modules:MoEGaussianDistribution
+    init_std: 1.0
+    std_type: scalar
+    std_range: [0.001, 2.0]
+  # reference [12, 9, 9, 6] experts, type-major joint indices in output order:
+  # 0 healthy (all), 1 FL down (FR, RL, RR), 2 RL down (FL, FR, RR), 3 RL+RR down (FL, FR).
+  # Must match the env's expert indexing; null = every expert drives all 12 joints.
+  expert_output_joints:
+    - [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
+    - [1, 5, 9, 2, 6, 10, 3, 7, 11]
+    - [0, 4, 8, 1, 5, 9, 3, 7, 11]
+    - [0, 4, 8, 1, 5, 9]
+  class_to_expert: null      # null = identity (num_fault_classes == num_experts)
+  routing: label             # label | classifier | scheduled
+  routing_schedule: [12000, 16000]
+  eval_routing: classifier   # deployment: the fault classifier picks the expert
+  velocity_input: "true"     # "true" | estimator | scheduled  (quote "true": YAML would make it a bool)
+  velocity_schedule: [12000, 16000]
+  eval_velocity_input: estimator
+  vel_obs_slice: [0, 3]
+  train_dispatch: dense      # dense | sparse (both DDP-safe)
+  inference_dispatch: sparse # rollout / eval: each expert runs on its own samples only
+  expert_group: expert
+  fault_class_group: fault_class
+  # auxiliary networks on the estimator history (reference.md §7.3); type mlp | tcn
+  estimator_cfg: {type: mlp, hidden_dims: [128, 128, 128], activation: relu}
+  classifier_cfg: {type: mlp, hidden_dims: [128, 128, 128], activation: relu}
+  history_length: 5
+  aux_obs_normalization: true
+  estimator_group: estimator
+  vel_label_group: base_lin_vel
+critic:
+  # always [128, 128, 128] (paper: the critic is the same for every actor size), routed by the expert label
+  class_name: faultloco.modules:MoECritic
+  num_experts: auto
+  encoder_hidden_dims: [128, 128]
+  expert_hidden_dims: [128]
+  activation: elu
+  obs_normalization: false
+  expert_group: expert

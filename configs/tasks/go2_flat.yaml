@@ -1,0 +1,15 @@
+# Go2 fault-tolerant locomotion on flat ground: go2_rough on a plane.
+inherit: [go2_rough.yaml]
+
+terrain:
+  kind: plane
+
+sim:
+  njmax: 120
+
+curriculum:
+  mode: fixed                # levels mean nothing on a plane
+
+observations:
+  height_scan:
+    enabled: false

@@ -1,0 +1,39 @@
+# Go2 fault-tolerant locomotion on rough terrain (blind: no heightmap in the actor unless enabled).
+# Task terms live in the inherited files; this file holds the simulation, terrain, robot and action settings.
+inherit: [faults.yaml, commands.yaml, observations.yaml, rewards.yaml, terminations.yaml, randomization.yaml, curriculum.yaml]
+
+sim:
+  physics_dt: 0.005          # reference.md §1: 200 Hz physics
+  decimation: 4              # 50 Hz policy
+  nconmax: 32                # contacts per world (pool = nconmax x worlds)
+  njmax: 160                 # constraint rows per world (pyramidal cone: 4 rows per condim-3 contact)
+  solver_iterations: 10
+  ls_iterations: 20
+  cone: pyramidal
+  integrator: implicitfast
+  impratio: 1.0
+  use_cuda_graph: true
+
+terrain:
+  kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)
+  num_rows: 10               # difficulty levels
+  num_cols: 20               # sub-terrain columns, allocated by proportion
+  tile_size: 8.0
+  border_width: 8.0
+  horizontal_scale: 0.1
+
+env:
+  episode_length_s: 20.0
+  init_height: 0.35          # base spawn height above the terrain (m); the robot settles to ~0.30
+  spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
+  overflow_check_interval: 100
+  seed: 42
+
+robot:
+  kp: 20.0                   # reference.md §1 PD gains (per joint, randomized x U(0.8, 1.2))
+  kd: 1.5
+
+actions:
+  clip: 3.0
+  ema_alpha: 0.8
+  scale: 0.5

@@ -1,0 +1,169 @@
+"""Terrain curriculum: per-env terrain level (row) and fixed terrain type (column).
+
+Modes:
+- ``game`` (legged_gym / IsaacLab / mjlab rule, which the reference lacks): at reset, promote if the
+  robot walked more than ``promote_fraction_of_tile`` of a tile from its spawn origin, demote if it
+  walked less than ``demote_fraction_of_command`` x |cmd| x episode time. Envs pushed above their cap
+  are re-drawn uniformly in [0, cap] (``beyond_top: redraw``) or kept at the cap (``stay``).
+- ``random_capped`` (reference.md §1 "Terrain"): every reset re-draws the level uniformly in [0, cap].
+- ``fixed``: levels never change after ``reset_levels``.
+
+The cap depends on the fault: per expert (``level_caps``), optionally per pattern (``pattern_caps``,
+after ``bind_fault_classes``). Pass the expert of the episode's sampled fault (FaultManager's
+``episode_expert``), not the current label, which says healthy before a mid-episode onset.
+Column of env i: floor(i / (num_envs / num_cols)), as IsaacLab.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from faultloco.envs.faults import EXPERT_NAMES, canonical_name
+
+MODES = ("game", "random_capped", "fixed")
+
+_DEFAULTS = {
+    "mode": "game",
+    "max_init_level": 5,
+    "promote_fraction_of_tile": 0.5,
+    "demote_fraction_of_command": 0.5,
+    "beyond_top": "redraw",
+    "level_caps": {"healthy": 9, "front_leg": 4, "rear_leg": 4, "rear_pair": 1, "front_pair": 1},
+    "pattern_caps": {},
+}
+
+
+def _merge(defaults: dict, cfg: dict | None, where: str) -> dict:
+    """Defaults overridden by cfg (dict values replace, not merge); unknown keys are an error."""
+    out = copy.deepcopy(defaults)
+    for key, value in (cfg or {}).items():
+        if key not in defaults:
+            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
+        out[key] = value
+    return out
+
+
+class TerrainCurriculum:
+    """Per-env terrain levels under a fault-dependent cap; ``levels`` and ``cols`` are [N] long."""
+
+    def __init__(
+        self,
+        cfg: dict | None,
+        num_envs: int,
+        num_rows: int,
+        num_cols: int,
+        device: torch.device | str,
+        generator: torch.Generator,
+        tile_size: float = 8.0,
+    ):
+        self.cfg = _merge(_DEFAULTS, cfg, "curriculum")
+        if self.cfg["mode"] not in MODES:
+            raise ValueError(f"curriculum.mode {self.cfg['mode']!r} unknown; valid: {', '.join(MODES)}")
+        if self.cfg["beyond_top"] not in ("redraw", "stay"):
+            raise ValueError(f"curriculum.beyond_top must be 'redraw' or 'stay', got {self.cfg['beyond_top']!r}")
+        self.num_envs, self.num_rows, self.num_cols = num_envs, num_rows, num_cols
+        self.device = torch.device(device)
+        self.generator = generator
+        self.promote_distance = float(self.cfg["promote_fraction_of_tile"]) * tile_size
+        self.expert_caps = self._expert_cap_table()
+        self.class_caps: torch.Tensor | None = None
+        ids = torch.arange(num_envs, device=self.device)
+        self.cols = torch.div(ids * num_cols, num_envs, rounding_mode="floor").clamp(max=num_cols - 1)
+        top = num_rows - 1 if self.cfg["max_init_level"] is None else min(int(self.cfg["max_init_level"]), num_rows - 1)
+        self.max_init_level = top
+        self.levels = self._uniform_upto(torch.full((num_envs,), top, dtype=torch.long, device=self.device))
+
+    def _expert_cap_table(self) -> torch.Tensor:
+        """Cap per expert index, clamped to the top row; experts not listed get the top row."""
+        caps = dict(self.cfg["level_caps"] or {})
+        unknown = set(caps) - set(EXPERT_NAMES)
+        if unknown:
+            raise ValueError(f"curriculum.level_caps: unknown experts {sorted(unknown)}; valid: {EXPERT_NAMES}")
+        top = self.num_rows - 1
+        table = [top if caps.get(name) is None else min(int(caps[name]), top) for name in EXPERT_NAMES]
+        return torch.tensor(table, dtype=torch.long, device=self.device)
+
+    def bind_fault_classes(self, class_names: list[str]) -> None:
+        """Per-class caps from ``pattern_caps`` (names or aliases), for ``fault_class`` in update."""
+        caps = {canonical_name(k): v for k, v in (self.cfg["pattern_caps"] or {}).items()}
+        table = [min(int(caps[n]), self.num_rows - 1) if n in caps else -1 for n in class_names]
+        self.class_caps = torch.tensor(table, dtype=torch.long, device=self.device)
+
+    def caps(self, expert: torch.Tensor, fault_class: torch.Tensor | None = None) -> torch.Tensor:
+        """Max level [N] per env: the pattern's cap if configured, else its expert's."""
+        cap = self.expert_caps[expert.to(self.device)]
+        if fault_class is not None and self.class_caps is not None:
+            per_class = self.class_caps[fault_class.to(self.device)]
+            cap = torch.where(per_class >= 0, per_class, cap)
+        return cap
+
+    def _uniform_upto(self, cap: torch.Tensor) -> torch.Tensor:
+        """Uniform integer in [0, cap] per env (inclusive)."""
+        u = torch.rand(self.num_envs, device=self.device, generator=self.generator)
+        return torch.minimum((u * (cap + 1).float()).long(), cap)
+
+    def reset_levels(
+        self, mask: torch.Tensor, expert: torch.Tensor, fault_class: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Initial levels for masked envs: uniform in [0, min(max_init_level, cap)]."""
+        cap = torch.clamp(self.caps(expert, fault_class), max=self.max_init_level)
+        self.levels.copy_(torch.where(mask.to(self.device), self._uniform_upto(cap), self.levels))
+        return self.levels
+
+    def update(
+        self,
+        mask: torch.Tensor,
+        distance: torch.Tensor,
+        command_speed: torch.Tensor,
+        episode_time_s: float | torch.Tensor,
+        expert: torch.Tensor,
+        fault_class: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """New levels for the masked (resetting) envs; returns ``levels``.
+
+        distance [N]: m walked from the spawn origin (xy); command_speed [N]: |cmd| (m/s);
+        episode_time_s: episode duration (s, scalar or [N]); expert/fault_class [N]: of the next episode.
+        """
+        cap = self.caps(expert, fault_class)
+        mode = self.cfg["mode"]
+        if mode == "random_capped":
+            new = self._uniform_upto(cap)
+        elif mode == "game":
+            new = self._game_step(distance, command_speed, episode_time_s, cap)
+        else:
+            new = torch.minimum(self.levels, cap)
+        self.levels.copy_(torch.where(mask.to(self.device), new, self.levels))
+        return self.levels
+
+    def _game_step(
+        self,
+        distance: torch.Tensor,
+        command_speed: torch.Tensor,
+        episode_time_s: float | torch.Tensor,
+        cap: torch.Tensor,
+    ) -> torch.Tensor:
+        """Promote / demote by walked distance; handle levels above the cap."""
+        up = distance > self.promote_distance
+        required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_time_s
+        down = (distance < required) & ~up
+        level = (self.levels + up.long() - down.long()).clamp(min=0)
+        beyond = level > cap
+        if self.cfg["beyond_top"] == "redraw":
+            return torch.where(beyond, self._uniform_upto(cap), level)
+        return torch.minimum(level, cap)
+
+    @property
+    def mean_level(self) -> torch.Tensor:
+        """Mean terrain level over envs (0-d, for logging)."""
+        return self.levels.float().mean()
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Levels and columns, for exact resume."""
+        return {"levels": self.levels.clone(), "cols": self.cols.clone()}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore get_state() output."""
+        self.levels.copy_(state["levels"].to(self.device))
+        self.cols.copy_(state["cols"].to(self.device))

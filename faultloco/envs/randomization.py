@@ -1,0 +1,279 @@
+"""Domain randomisation samplers (reference.md §6), pure torch, per env, deterministic for a generator.
+
+The randomizer keeps the raw per-env draws (additive offsets, scale factors, absolute frictions) and
+derives the values the env writes into the MuJoCo-Warp model/data from the nominal tensors it was
+given. Every term has ``enabled`` and ``mode`` (``startup``: drawn once at construction, the
+reference for friction/masses/COM; ``reset``: redrawn for each resetting env). A term that is off
+yields the nominal value. ``preset("eval")`` turns everything off.
+
+Frictions are absolute coefficients (sliding). ``per: env`` draws one value per env for all robot
+geoms (``body_friction`` = every ``foot_friction``); ``per: foot`` draws the four feet separately and
+one value for the other robot geoms. In MuJoCo the contact takes the friction of the geom with the
+higher ``priority`` (the Go2 feet have priority 1 over the floor's 0) and the max otherwise; this is
+not the reference's ``multiply`` with a ground friction of 1.0, but equals it for the feet.
+
+The external wrench is in the base frame (IsaacLab's default), constant over the episode: rotate it to
+world before writing ``xfrc_applied``. Pushes add ``delta_vel`` [lin x,y,z, ang x,y,z] to the root
+velocity in the world frame (IsaacLab's push_by_setting_velocity).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+
+NUM_JOINTS = 12
+NUM_FEET = 4
+
+_DEFAULTS = {
+    "enabled": True,
+    "friction": {"enabled": True, "mode": "startup", "range": [0.2, 1.25], "per": "env"},
+    "base_mass": {"enabled": True, "mode": "startup", "add": [-5.0, 5.0]},
+    "link_mass": {"enabled": True, "mode": "startup", "scale": [0.9, 1.1]},
+    "base_com": {"enabled": True, "mode": "startup", "offset": [-0.03, 0.03]},
+    "joint_friction": {"enabled": True, "mode": "reset", "scale": [0.8, 1.2]},
+    "joint_damping": {"enabled": True, "mode": "reset", "scale": [0.8, 1.2]},
+    "joint_armature": {"enabled": True, "mode": "reset", "scale": [0.8, 1.2]},
+    "kp": {"enabled": True, "mode": "reset", "scale": [0.8, 1.2]},
+    "kd": {"enabled": True, "mode": "reset", "scale": [0.8, 1.2]},
+    "torque_delay": {"enabled": True, "mode": "reset", "steps": [0, 2]},
+    "external_wrench": {"enabled": True, "mode": "reset", "force": [-5.0, 5.0], "torque": [-5.0, 5.0]},
+    "push": {"enabled": True, "interval_s": [10.0, 15.0], "lin_vel": [-0.5, 0.5], "ang_vel": [-0.5, 0.5]},
+    "action_noise": {"enabled": True, "std": 0.05, "bias_std": 0.015},
+}
+
+# Terms drawn at startup or reset, in sampling order (fixed, for determinism).
+EPISODIC_TERMS = (
+    "friction", "base_mass", "link_mass", "base_com", "joint_friction", "joint_damping",
+    "joint_armature", "kp", "kd", "torque_delay", "external_wrench",
+)
+
+NOMINAL_KEYS = (
+    "friction", "body_mass", "base_body_index", "base_com", "joint_frictionloss", "joint_damping",
+    "joint_armature", "kp", "kd", "torque_delay",
+)
+
+
+def _merge(defaults: dict, cfg: dict | None, where: str) -> dict:
+    """Defaults overridden by cfg (recursively); unknown keys are an error naming the section."""
+    out = copy.deepcopy(defaults)
+    for key, value in (cfg or {}).items():
+        if key not in defaults:
+            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
+        if isinstance(defaults[key], dict) and isinstance(value, dict):
+            out[key] = _merge(defaults[key], value, f"{where}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def preset(name: str) -> dict:
+    """Config presets: 'train' (reference.md §6) or 'eval' (every randomisation off)."""
+    if name == "train":
+        return copy.deepcopy(_DEFAULTS)
+    if name == "eval":
+        cfg = copy.deepcopy(_DEFAULTS)
+        for term in cfg.values():
+            if isinstance(term, dict):
+                term["enabled"] = False
+        return cfg
+    raise ValueError(f"unknown randomization preset {name!r}; valid: train, eval")
+
+
+class DomainRandomizer:
+    """Per-env domain randomisation: episodic parameters, push timer and action noise.
+
+    nominal (all optional): friction (float), body_mass [B] (robot bodies), base_body_index (int, index of
+    the base in body_mass, default 0), base_com [3], joint_frictionloss / joint_damping /
+    joint_armature / kp / kd [12] (type-major), torque_delay (int physics steps, default 0).
+    """
+
+    def __init__(
+        self,
+        cfg: dict | None,
+        num_envs: int,
+        device: torch.device | str,
+        generator: torch.Generator,
+        nominal: dict | None = None,
+    ):
+        self.cfg = _merge(_DEFAULTS, cfg, "randomization")
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.generator = generator
+        self._check_modes()
+        self.nominal = self._nominal(nominal or {})
+        self.draws = self._identity_draws()
+        self.action_bias = torch.zeros(num_envs, NUM_JOINTS, device=self.device)
+        self.next_push_s = torch.full((num_envs,), float("inf"), device=self.device)
+        everyone = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        self._draw_terms(everyone, "startup")
+        self.sample_reset(everyone)
+
+    # ---------------------------------------------------------------- setup
+    def _check_modes(self) -> None:
+        """ValueError for bad modes or friction granularity."""
+        for name in EPISODIC_TERMS:
+            if self.cfg[name]["mode"] not in ("startup", "reset"):
+                raise ValueError(f"randomization.{name}.mode must be 'startup' or 'reset'")
+        if self.cfg["friction"]["per"] not in ("env", "foot"):
+            raise ValueError("randomization.friction.per must be 'env' or 'foot'")
+
+    def _on(self, name: str) -> bool:
+        """Whether a term is active (master switch and its own)."""
+        return bool(self.cfg["enabled"]) and bool(self.cfg[name]["enabled"])
+
+    def _nominal(self, nominal: dict) -> dict:
+        """Nominal values as tensors on the device; unknown keys are an error."""
+        unknown = set(nominal) - set(NOMINAL_KEYS)
+        if unknown:
+            raise ValueError(f"unknown nominal keys {sorted(unknown)}; valid: {', '.join(NOMINAL_KEYS)}")
+        out = {"friction": float(nominal.get("friction", 1.0)),
+               "base_body_index": int(nominal.get("base_body_index", 0)),
+               "torque_delay": int(nominal.get("torque_delay", 0))}
+        for key in ("body_mass", "base_com", "joint_frictionloss", "joint_damping", "joint_armature", "kp", "kd"):
+            if nominal.get(key) is not None:
+                out[key] = torch.as_tensor(nominal[key], dtype=torch.float, device=self.device)
+        return out
+
+    def _identity_draws(self) -> dict[str, torch.Tensor]:
+        """Draws that reproduce the nominal model (every term off)."""
+        n, dev, f = self.num_envs, self.device, self.nominal["friction"]
+        num_bodies = self.nominal["body_mass"].shape[0] if "body_mass" in self.nominal else 1
+        ones12 = torch.ones(n, NUM_JOINTS, device=dev)
+        return {
+            "body_friction": torch.full((n,), f, device=dev),
+            "foot_friction": torch.full((n, NUM_FEET), f, device=dev),
+            "base_mass_add": torch.zeros(n, device=dev),
+            "link_mass_scale": torch.ones(n, num_bodies, device=dev),
+            "base_com_offset": torch.zeros(n, 3, device=dev),
+            "joint_friction_scale": ones12.clone(),
+            "joint_damping_scale": ones12.clone(),
+            "joint_armature_scale": ones12.clone(),
+            "kp_scale": ones12.clone(),
+            "kd_scale": ones12.clone(),
+            "torque_delay": torch.full((n,), self.nominal["torque_delay"], dtype=torch.long, device=dev),
+            "ext_force_b": torch.zeros(n, 3, device=dev),
+            "ext_torque_b": torch.zeros(n, 3, device=dev),
+        }
+
+    # ---------------------------------------------------------------- samplers
+    def _uniform(self, shape: tuple[int, ...], lo_hi) -> torch.Tensor:
+        """U(lo, hi) of the given shape."""
+        lo, hi = float(lo_hi[0]), float(lo_hi[1])
+        return lo + (hi - lo) * torch.rand(shape, device=self.device, generator=self.generator)
+
+    def _sample_term(self, name: str) -> dict[str, torch.Tensor]:
+        """Fresh draws of one term for every env (the caller masks)."""
+        n, p = self.num_envs, self.cfg[name]
+        if name == "friction":
+            body = self._uniform((n,), p["range"])
+            per_foot = p["per"] == "foot"
+            feet = self._uniform((n, NUM_FEET), p["range"]) if per_foot else body[:, None].expand(n, NUM_FEET)
+            return {"body_friction": body, "foot_friction": feet}
+        if name == "base_mass":
+            return {"base_mass_add": self._uniform((n,), p["add"])}
+        if name == "link_mass":
+            return {"link_mass_scale": self._uniform(tuple(self.draws["link_mass_scale"].shape), p["scale"])}
+        if name == "base_com":
+            return {"base_com_offset": self._uniform((n, 3), p["offset"])}
+        if name == "torque_delay":
+            lo, hi = (int(x) for x in p["steps"])
+            return {"torque_delay": torch.randint(lo, hi + 1, (n,), device=self.device, generator=self.generator)}
+        if name == "external_wrench":
+            force, torque = self._uniform((n, 3), p["force"]), self._uniform((n, 3), p["torque"])
+            return {"ext_force_b": force, "ext_torque_b": torque}
+        key = {"joint_friction": "joint_friction_scale", "joint_damping": "joint_damping_scale",
+               "joint_armature": "joint_armature_scale", "kp": "kp_scale", "kd": "kd_scale"}[name]
+        return {key: self._uniform((n, NUM_JOINTS), p["scale"])}
+
+    def _draw_terms(self, mask: torch.Tensor, mode: str) -> None:
+        """Redraw the active terms of this mode for the masked envs."""
+        for name in EPISODIC_TERMS:
+            if not self._on(name) or self.cfg[name]["mode"] != mode:
+                continue
+            for key, value in self._sample_term(name).items():
+                m = mask.view(-1, *([1] * (value.dim() - 1)))
+                self.draws[key] = torch.where(m, value, self.draws[key])
+
+    # ---------------------------------------------------------------- public
+    def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Redraw reset-mode terms, action bias and push timer of masked envs; returns ``values()``."""
+        mask = mask.to(self.device)
+        self._draw_terms(mask, "reset")
+        if self._on("action_noise"):
+            bias = float(self.cfg["action_noise"]["bias_std"]) * torch.randn(
+                self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
+            )
+            self.action_bias = torch.where(mask[:, None], bias, self.action_bias)
+        if self._on("push"):
+            first = self._uniform((self.num_envs,), self.cfg["push"]["interval_s"])
+            self.next_push_s = torch.where(mask, first, self.next_push_s)
+        return self.values()
+
+    def values(self) -> dict[str, torch.Tensor]:
+        """Per-env parameters for the model/data (all envs; absolute values where a nominal exists).
+
+        Always: body_friction [N], foot_friction [N,4], base_com_offset [N,3], kp_scale / kd_scale /
+        joint_*_scale [N,12], torque_delay [N] long, ext_force_b / ext_torque_b [N,3].
+        With the matching nominal: body_mass [N,B], body_inertia_scale [N,B] (= mass ratio, for the
+        inertia), base_com [N,3], joint_frictionloss / joint_damping / joint_armature / kp / kd [N,12].
+        """
+        d, nom = self.draws, self.nominal
+        out = dict(d)
+        if "body_mass" in nom:
+            add = torch.zeros_like(d["link_mass_scale"])
+            add[:, nom["base_body_index"]] = d["base_mass_add"]
+            mass = ((nom["body_mass"] + add) * d["link_mass_scale"]).clamp(min=1e-3)
+            out["body_mass"] = mass
+            out["body_inertia_scale"] = mass / nom["body_mass"].clamp(min=1e-9)
+        if "base_com" in nom:
+            out["base_com"] = nom["base_com"] + d["base_com_offset"]
+        for key, scale in (("joint_frictionloss", "joint_friction_scale"), ("joint_damping", "joint_damping_scale"),
+                           ("joint_armature", "joint_armature_scale"), ("kp", "kp_scale"), ("kd", "kd_scale")):
+            if key in nom:
+                out[key] = (nom[key] * d[scale]).clamp(min=0.0)
+        return out
+
+    def push_due(self, episode_length: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """(due [N] bool, delta_vel [N,6]) for this step; due envs get their next push in U(interval) s.
+
+        A push fires at the first step with episode_length * dt >= the env's push time; push times
+        count from the episode start (sample_reset) and then from the previous push.
+        """
+        zeros = torch.zeros(self.num_envs, 6, device=self.device)
+        if not self._on("push"):
+            return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device), zeros
+        p = self.cfg["push"]
+        t = episode_length.to(self.device).float() * dt
+        due = t >= self.next_push_s
+        n = self.num_envs
+        delta = torch.cat([self._uniform((n, 3), p["lin_vel"]), self._uniform((n, 3), p["ang_vel"])], dim=1)
+        self.next_push_s = torch.where(due, t + self._uniform((self.num_envs,), p["interval_s"]), self.next_push_s)
+        return due, torch.where(due[:, None], delta, zeros)
+
+    def action_noise(self, actions: torch.Tensor) -> torch.Tensor:
+        """actions + N(0, std) per step + the episode's bias (reference §1 action pipeline)."""
+        if not self._on("action_noise"):
+            return actions
+        std = float(self.cfg["action_noise"]["std"])
+        noise = std * torch.randn(actions.shape, device=actions.device, generator=self.generator)
+        return actions + noise + self.action_bias
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Raw draws, action bias and push times, for exact resume."""
+        state = {f"draw/{k}": v.clone() for k, v in self.draws.items()}
+        state["action_bias"] = self.action_bias.clone()
+        state["next_push_s"] = self.next_push_s.clone()
+        return state
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore get_state() output."""
+        for key, value in state.items():
+            value = value.to(self.device).clone()
+            if key.startswith("draw/"):
+                self.draws[key[5:]] = value
+            elif key in ("action_bias", "next_push_s"):
+                setattr(self, key, value)
+            else:
+                raise ValueError(f"unknown randomizer state key {key!r}")

@@ -1,0 +1,455 @@
+"""One shared terrain for all worlds: a single MuJoCo heightfield (or a plane) plus a torch height lookup.
+
+Layout
+    ``num_rows x num_cols`` square tiles of ``tile_size`` metres, surrounded by a flat border of
+    ``border_width`` metres, centred on the world origin. Rows run along world x, columns along world y.
+    Columns are sub-terrain types, allocated by proportion (in the order of ``sub_terrains``); row ``r`` is a
+    difficulty level: each tile of row ``r`` draws ``d ~ U[r/R, (r+1)/R)`` (mapped into
+    ``difficulty_range``), and each ranged parameter is ``lo + d * (hi - lo)``. Everything random comes from
+    one ``numpy.random.Generator(seed)``, so the terrain is a pure function of its config.
+
+Sub-terrain types (defaults = reference.md §1, the seed paper's rough terrain)
+    ``flat``            zero height.
+    ``random_grid``     square cells of ``grid_width``; each cell top ~ U(-h, h), h from ``grid_height_range``;
+                        a flat ``platform_width`` square in the middle; leftover margin flat.
+    ``random_uniform``  every vertex ~ uniform choice of {lo, lo+step, ..., hi} (``noise_range``,
+                        ``noise_step``), flat ``border_width`` rim. As in IsaacLab's HfRandomUniform, the noise
+                        does **not** depend on difficulty.
+    ``pyramid_slope``   square pyramid, rise/run from ``slope_range``, flat ``platform_width`` top, flat
+                        ``border_width`` rim; ``inverted`` makes it a pit.
+    ``pyramid_stairs``  concentric square steps of ``step_width``, rise from ``step_height_range``,
+                        ``platform_width`` top, ``border_width`` rim; ``inverted`` goes down instead of up.
+
+Why one heightfield
+    A heightfield is one geom, hence one collision pair per robot collider. Building stairs and grids from
+    boxes needs hundreds of box geoms, and MuJoCo-Warp's NXN broadphase then checks robot colliders x
+    terrain geoms in every world at every step. The price: a heightfield cannot hold a vertical face, so a
+    stair edge (or a grid-cell edge) becomes a short ramp one cell (``horizontal_scale``) wide. At 0.1 m
+    cells and <= 0.10 m risers that is a 45 degree (or gentler) ramp; the foot still has to lift. Box edges
+    of the random grid that do not fall on a vertex are moved to the next vertex.
+
+MuJoCo heightfield conventions used here (and why ``heights`` match MuJoCo exactly)
+    ``nrow`` samples run along y, ``ncol`` along x; sample (r, c) sits at
+    ``(-size[0] + c*2*size[0]/(ncol-1), -size[1] + r*2*size[1]/(nrow-1))`` in the geom frame; the compiler
+    normalises the elevation data to [0, 1]; the surface is ``geom_z + data * size[2]``; ``size[3]`` is the
+    base depth below ``geom_z``. We pass data already normalised, ``(H - Hmin) / (Hmax - Hmin)`` (so the
+    compiler's normalisation is an identity), set ``size[2] = Hmax - Hmin`` and ``geom_z = Hmin`` (so
+    negative heights of pits and inverted stairs work), and store ``heights`` recomputed from the float32
+    data: the world surface height MuJoCo collides against, at float32 precision.
+
+    Each cell is split into two triangles along the diagonal from sample (r, c) to (r+1, c+1), i.e. from
+    (x0, y0) to (x1, y1) (found by dropping spheres on a one-cell heightfield with MuJoCo 4.0; tested in
+    tests/test_terrain.py). :meth:`Terrain.height_at` interpolates on that triangle.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import mujoco
+import numpy as np
+import torch
+
+__all__ = [
+    "SUB_TERRAIN_TYPES",
+    "DEFAULT_SUB_TERRAINS",
+    "TerrainCfg",
+    "Terrain",
+]
+
+# Every parameter a sub-terrain type accepts, with its default. "*_range" parameters scale with difficulty.
+SUB_TERRAIN_TYPES: dict[str, dict[str, Any]] = {
+    "flat": {},
+    "random_grid": {"grid_width": 0.45, "grid_height_range": (0.02, 0.10), "platform_width": 2.0},
+    "random_uniform": {"noise_range": (0.02, 0.06), "noise_step": 0.02, "border_width": 0.25},
+    "pyramid_slope": {"slope_range": (0.2, 0.4), "platform_width": 2.0, "border_width": 0.25, "inverted": False},
+    "pyramid_stairs": {
+        "step_height_range": (0.02, 0.10),
+        "step_width": 0.30,
+        "platform_width": 3.0,
+        "border_width": 1.0,
+        "inverted": False,
+    },
+}
+
+# reference.md §1 (Rough-Blind / Rough-Vision); dict order = column order.
+DEFAULT_SUB_TERRAINS: dict[str, dict[str, Any]] = {
+    "flat": {"type": "flat", "proportion": 0.20},
+    "boxes": {"type": "random_grid", "proportion": 0.20},
+    "random_rough": {"type": "random_uniform", "proportion": 0.10},
+    "hf_pyramid_slope": {"type": "pyramid_slope", "proportion": 0.10},
+    "hf_pyramid_slope_inv": {"type": "pyramid_slope", "proportion": 0.10, "inverted": True},
+    "pyramid_stairs": {"type": "pyramid_stairs", "proportion": 0.15},
+    "pyramid_stairs_inv": {"type": "pyramid_stairs", "proportion": 0.15, "inverted": True},
+}
+
+_KINDS = ("heightfield", "plane")
+_EPS = 1e-6
+
+
+def _resolve_sub_terrain(name: str, entry: dict[str, Any]) -> dict[str, Any]:
+    """Fill one sub-terrain entry with its type's defaults; unknown keys are a ValueError naming the key."""
+    if not isinstance(entry, dict):
+        raise ValueError(f"terrain.sub_terrains.{name}: expected a mapping, got {type(entry).__name__}")
+    entry = dict(entry)
+    typ = entry.pop("type", DEFAULT_SUB_TERRAINS.get(name, {}).get("type"))
+    if typ is None:
+        raise ValueError(f"terrain.sub_terrains.{name}: missing 'type' (one of {sorted(SUB_TERRAIN_TYPES)})")
+    if typ not in SUB_TERRAIN_TYPES:
+        raise ValueError(f"terrain.sub_terrains.{name}.type: unknown type {typ!r} (one of {sorted(SUB_TERRAIN_TYPES)})")
+    if "proportion" not in entry:
+        raise ValueError(f"terrain.sub_terrains.{name}: missing 'proportion'")
+    proportion = float(entry.pop("proportion"))
+    if not proportion > 0:
+        raise ValueError(f"terrain.sub_terrains.{name}.proportion must be > 0, got {proportion}")
+    params = copy.deepcopy(SUB_TERRAIN_TYPES[typ])
+    # the default-named entries carry their own overrides (e.g. inverted=True) under the user's
+    if name in DEFAULT_SUB_TERRAINS and DEFAULT_SUB_TERRAINS[name]["type"] == typ:
+        params.update({k: v for k, v in DEFAULT_SUB_TERRAINS[name].items() if k not in ("type", "proportion")})
+    for key, value in entry.items():
+        if key not in params:
+            raise ValueError(
+                f"terrain.sub_terrains.{name}: unknown key {key!r} for type {typ!r} "
+                f"(known: type, proportion, {', '.join(sorted(params))})"
+            )
+        if key.endswith("_range"):
+            lo, hi = (float(v) for v in value)
+            if lo > hi:
+                raise ValueError(f"terrain.sub_terrains.{name}.{key}: lower bound {lo} > upper bound {hi}")
+            value = (lo, hi)
+        elif isinstance(params[key], bool):
+            value = bool(value)
+        else:
+            value = float(value)
+        params[key] = value
+    return {"type": typ, "proportion": proportion, **params}
+
+
+@dataclass
+class TerrainCfg:
+    """Terrain settings (task YAML section ``terrain``). Build from a dict with :meth:`from_dict`."""
+
+    kind: str = "heightfield"  # "heightfield" | "plane"
+    num_rows: int = 10  # difficulty levels (along x)
+    num_cols: int = 20  # sub-terrain columns (along y)
+    tile_size: float = 8.0  # m, square tiles
+    border_width: float = 8.0  # m, flat rim around all tiles
+    horizontal_scale: float = 0.1  # m, heightfield cell size
+    base_depth: float = 1.0  # m, heightfield solid below its lowest point (MuJoCo size[3])
+    friction: float = 1.0  # sliding friction of the ground (torsion/rolling: MuJoCo defaults)
+    difficulty_range: tuple[float, float] = (0.0, 1.0)
+    seed: int = 0
+    sub_terrains: dict[str, dict[str, Any]] = field(default_factory=lambda: copy.deepcopy(DEFAULT_SUB_TERRAINS))
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ValueError(f"terrain.kind: unknown kind {self.kind!r} (one of {_KINDS})")
+        self.num_rows, self.num_cols, self.seed = int(self.num_rows), int(self.num_cols), int(self.seed)
+        if self.num_rows < 1 or self.num_cols < 1:
+            raise ValueError("terrain.num_rows and terrain.num_cols must be >= 1")
+        for name in ("tile_size", "horizontal_scale", "base_depth"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"terrain.{name} must be > 0")
+        if float(self.border_width) < 0:
+            raise ValueError("terrain.border_width must be >= 0")
+        for name in ("tile_size", "border_width"):
+            cells = float(getattr(self, name)) / float(self.horizontal_scale)
+            if abs(cells - round(cells)) > 1e-6:
+                raise ValueError(
+                    f"terrain.{name} ({getattr(self, name)}) must be a whole number of horizontal_scale "
+                    f"({self.horizontal_scale}) cells"
+                )
+        lo, hi = (float(v) for v in self.difficulty_range)
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ValueError(f"terrain.difficulty_range must satisfy 0 <= lo <= hi <= 1, got {self.difficulty_range}")
+        self.difficulty_range = (lo, hi)
+        if not self.sub_terrains:
+            raise ValueError("terrain.sub_terrains must name at least one sub-terrain")
+        self.sub_terrains = {str(n): _resolve_sub_terrain(str(n), e) for n, e in self.sub_terrains.items()}
+
+    @classmethod
+    def from_dict(cls, cfg: dict[str, Any] | None) -> TerrainCfg:
+        """Build from a plain dict. Unknown keys (also inside ``sub_terrains``) raise a ValueError naming them.
+
+        A given ``sub_terrains`` mapping replaces the default set as a whole; inside it, each entry needs
+        ``proportion`` and (unless its name is one of the defaults) ``type``; omitted parameters take the
+        type's defaults.
+        """
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        for key in cfg:
+            if key not in known:
+                raise ValueError(f"terrain: unknown key {key!r} (known: {', '.join(sorted(known))})")
+        if "difficulty_range" in cfg:
+            cfg["difficulty_range"] = tuple(cfg["difficulty_range"])
+        return cls(**cfg)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Sub-terrain generators. Each gets the tile's vertex coordinates relative to the tile centre
+# (lx along x, ly along y, both [n+1, n+1] with rows = y), the difficulty d, the resolved parameters
+# and the generator; it returns the heights and the parameter values it used.
+
+
+def _lerp(rng_pair: tuple[float, float], d: float) -> float:
+    lo, hi = rng_pair
+    return lo + d * (hi - lo)
+
+
+def _gen_flat(lx, ly, d, p, tile, rng):
+    return np.zeros_like(lx), {}
+
+
+def _gen_random_grid(lx, ly, d, p, tile, rng):
+    gh = _lerp(p["grid_height_range"], d)
+    gw = p["grid_width"]
+    nb = int(math.floor(tile / gw + _EPS))
+    if nb < 1:
+        raise ValueError(f"random_grid: grid_width {gw} does not fit the tile ({tile} m)")
+    margin = 0.5 * (tile - nb * gw)
+    tops = rng.uniform(-gh, gh, size=(nb, nb))  # [cell_y, cell_x]
+    bx = np.floor((lx + 0.5 * tile - margin) / gw + _EPS).astype(np.int64)
+    by = np.floor((ly + 0.5 * tile - margin) / gw + _EPS).astype(np.int64)
+    inside = (bx >= 0) & (bx < nb) & (by >= 0) & (by < nb)
+    h = np.where(inside, tops[np.clip(by, 0, nb - 1), np.clip(bx, 0, nb - 1)], 0.0)
+    half_pf = 0.5 * p["platform_width"]
+    h[(np.abs(lx) <= half_pf + _EPS) & (np.abs(ly) <= half_pf + _EPS)] = 0.0
+    return h, {"grid_height": gh}
+
+
+def _gen_random_uniform(lx, ly, d, p, tile, rng):
+    lo, hi = p["noise_range"]
+    step = p["noise_step"]
+    levels = lo + step * np.arange(int(math.floor((hi - lo) / step + _EPS)) + 1) if step > 0 else np.array([lo])
+    h = rng.choice(levels, size=lx.shape)
+    inner = 0.5 * tile - p["border_width"]
+    h[(np.abs(lx) > inner + _EPS) | (np.abs(ly) > inner + _EPS)] = 0.0
+    return h, {"noise_range": (lo, hi)}
+
+
+def _gen_pyramid_slope(lx, ly, d, p, tile, rng):
+    slope = _lerp(p["slope_range"], d)
+    half = 0.5 * tile - p["border_width"]  # half-width of the sloped square
+    run = max(half - 0.5 * p["platform_width"], 0.0)  # horizontal run from rim to platform edge
+    inward = half - np.maximum(np.abs(lx), np.abs(ly))  # Chebyshev distance inward from the rim
+    h = slope * np.clip(inward, 0.0, run)
+    if p["inverted"]:
+        h = -h
+    return h, {"slope": slope, "height": slope * run * (-1 if p["inverted"] else 1)}
+
+
+def _gen_pyramid_stairs(lx, ly, d, p, tile, rng):
+    step_h = _lerp(p["step_height_range"], d)
+    width = p["step_width"]
+    half = 0.5 * tile - p["border_width"]  # half-width of the outermost step
+    n_steps = max(int(math.floor((half - 0.5 * p["platform_width"]) / width + _EPS)), 0)
+    inward = half - np.maximum(np.abs(lx), np.abs(ly))
+    # ring k (1..n_steps) covers inward in [(k-1)w, kw); the platform (inward >= n*w) is level n_steps+1
+    level = np.clip(np.floor(inward / width + _EPS) + 1, 0, n_steps + 1)
+    level[inward < -_EPS] = 0
+    h = step_h * level
+    if p["inverted"]:
+        h = -h
+    return h, {"step_height": step_h, "num_steps": n_steps}
+
+
+_GENERATORS = {
+    "flat": _gen_flat,
+    "random_grid": _gen_random_grid,
+    "random_uniform": _gen_random_uniform,
+    "pyramid_slope": _gen_pyramid_slope,
+    "pyramid_stairs": _gen_pyramid_stairs,
+}
+
+
+def _allocate_columns(proportions: np.ndarray, num_cols: int) -> np.ndarray:
+    """Column j gets the first sub-terrain whose cumulative proportion exceeds j/num_cols (IsaacLab rule)."""
+    cum = np.cumsum(proportions / proportions.sum())
+    cols = np.array([int(np.argmax(j / num_cols + 0.001 < cum)) for j in range(num_cols)], dtype=np.int64)
+    return cols
+
+
+class Terrain:
+    """The generated terrain: height grid, tile layout and spawn origins, MuJoCo export and torch lookup.
+
+    Attributes
+        heights        float32 ``[ny, nx]`` world surface heights (m) at the grid vertices; row i is
+                       ``y = y0 + i*h``, column j is ``x = x0 + j*h``.
+        x0, y0         world coordinates of vertex (0, 0); ``h`` = horizontal scale.
+        tile_origins   float32 ``[rows, cols, 3]``: tile centres with the surface height there (spawn points);
+                       ``tile_origins_t`` is the same as a torch tensor on ``device`` (``heights_t``: the grid).
+        hfield_z, hfield_zscale  the heightfield geom's z and MuJoCo ``size[2]`` (world = z + data * zscale).
+        difficulty     float64 ``[rows, cols]``: the difficulty each tile was generated with.
+        type_of_col    int ``[cols]`` index into ``sub_terrain_names``; ``type_names[c]`` = its name.
+        tile_params    ``tile_params[r][c]``: dict of the parameter values used for that tile.
+        level_of_row   int ``[rows]``: the difficulty level of each row (= row index).
+        row_difficulty ``[rows, 2]``: the difficulty interval each row draws from.
+    """
+
+    def __init__(self, cfg: TerrainCfg | dict[str, Any] | None = None):
+        if not isinstance(cfg, TerrainCfg):
+            cfg = TerrainCfg.from_dict(cfg)
+        self.cfg = cfg
+        self.kind = cfg.kind
+        self.num_rows, self.num_cols = cfg.num_rows, cfg.num_cols
+        self.tile_size = float(cfg.tile_size)
+        self.h = float(cfg.horizontal_scale)
+        self.sub_terrain_names: list[str] = list(cfg.sub_terrains)
+        R, C, T = self.num_rows, self.num_cols, self.tile_size
+
+        self.level_of_row = np.arange(R, dtype=np.int64)
+        lo, hi = cfg.difficulty_range
+        self.row_difficulty = np.stack([lo + (hi - lo) * np.arange(R) / R, lo + (hi - lo) * np.arange(1, R + 1) / R], 1)
+
+        n_tile = int(round(T / self.h))
+        n_border = int(round(cfg.border_width / self.h))
+        self.nx = R * n_tile + 2 * n_border + 1
+        self.ny = C * n_tile + 2 * n_border + 1
+        self.size_x = (self.nx - 1) * self.h
+        self.size_y = (self.ny - 1) * self.h
+        self.x0 = -0.5 * self.size_x
+        self.y0 = -0.5 * self.size_y
+
+        rng = np.random.default_rng(cfg.seed)
+        heights = np.zeros((self.ny, self.nx), dtype=np.float64)
+        self.difficulty = np.zeros((R, C), dtype=np.float64)
+        self.tile_params: list[list[dict[str, Any]]] = [[{} for _ in range(C)] for _ in range(R)]
+        if cfg.kind == "heightfield":
+            props = np.array([cfg.sub_terrains[n]["proportion"] for n in self.sub_terrain_names])
+            self.type_of_col = _allocate_columns(props, C)
+        else:
+            self.type_of_col = np.zeros(C, dtype=np.int64)
+        self.type_names: list[str] = (
+            [self.sub_terrain_names[k] for k in self.type_of_col] if cfg.kind == "heightfield" else ["plane"] * C
+        )
+
+        local = (np.arange(n_tile + 1) - 0.5 * n_tile) * self.h
+        lx, ly = np.meshgrid(local, local)  # [n+1, n+1], rows = y
+        for r in range(R):
+            for c in range(C):
+                d = lo + (hi - lo) * (r + rng.uniform()) / R
+                self.difficulty[r, c] = d
+                if cfg.kind != "heightfield":
+                    continue
+                sub = cfg.sub_terrains[self.type_names[c]]
+                tile_h, used = _GENERATORS[sub["type"]](lx, ly, d, sub, T, rng)
+                self.tile_params[r][c] = {"type": sub["type"], "difficulty": d, **used}
+                ix0 = n_border + r * n_tile
+                iy0 = n_border + c * n_tile
+                heights[iy0 : iy0 + n_tile + 1, ix0 : ix0 + n_tile + 1] = tile_h
+
+        # Quantise exactly as MuJoCo will see it: float32 data normalised to [0, 1] (min 0 and max 1 exactly,
+        # so the compiler's own normalisation is an identity), surface = geom_z + data * size[2] in double.
+        # geom_z is chosen so that height 0 survives the round trip exactly (flat ground is exactly 0).
+        hmin, hmax = float(heights.min()), float(heights.max())
+        self.hfield_zscale = hmax - hmin if hmax - hmin > 1e-9 else 1.0
+        self._hfield_data = ((heights - hmin) / self.hfield_zscale).astype(np.float32)
+        zero_level = np.float32((0.0 - hmin) / self.hfield_zscale) if hmin <= 0.0 <= hmax else np.float32(0.0)
+        self.hfield_z = hmin if zero_level == 0 else -(float(zero_level) * self.hfield_zscale)
+        self.heights = (self._hfield_data.astype(np.float64) * self.hfield_zscale + self.hfield_z).astype(np.float32)
+        if cfg.kind == "plane":
+            self.heights[:] = 0.0
+
+        self.device = torch.device("cpu")
+        self._grid = torch.from_numpy(self.heights.copy()).reshape(-1)  # flat [ny*nx]
+
+        cx = (np.arange(R) + 0.5) * T - 0.5 * R * T
+        cy = (np.arange(C) + 0.5) * T - 0.5 * C * T
+        org = np.zeros((R, C, 3), dtype=np.float64)
+        org[..., 0], org[..., 1] = np.meshgrid(cx, cy, indexing="ij")
+        org[..., 2] = self.height_at(torch.from_numpy(org[..., :2])).numpy()
+        self.tile_origins = org.astype(np.float32)
+        self.tile_origins_t = torch.from_numpy(self.tile_origins.copy())
+
+    # ------------------------------------------------------------------------------------------------------
+    def to(self, device: torch.device | str) -> Terrain:
+        """Move the torch copies (height grid, tile origins) to ``device``; returns self."""
+        self.device = torch.device(device)
+        self._grid = self._grid.to(self.device)
+        self.tile_origins_t = self.tile_origins_t.to(self.device)
+        return self
+
+    @property
+    def heights_t(self) -> torch.Tensor:
+        """The height grid as a torch tensor ``[ny, nx]`` on ``self.device`` (a view, do not modify)."""
+        return self._grid.view(self.ny, self.nx)
+
+    def height_at(self, xy: torch.Tensor) -> torch.Tensor:
+        """Terrain surface height under world points ``xy[..., 2]`` -> ``[...]``.
+
+        Reproduces MuJoCo's heightfield surface: the cell's two triangles split along the (x0,y0)-(x1,y1)
+        diagonal, linear on each. Points outside the grid take the height of the nearest edge. Computes in
+        ``xy``'s dtype (float32: ~1e-5 m; float64: vertex heights bit-exact); no host sync. ``xy`` must be
+        on ``self.device`` (see :meth:`to`).
+        """
+        if self.kind == "plane":
+            return torch.zeros(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
+        if self._grid.device != xy.device:
+            raise ValueError(f"height_at: points on {xy.device} but the terrain grid on {self._grid.device}; "
+                             f"call terrain.to(device) once")
+        grid = self._grid
+        u = ((xy[..., 0] - self.x0) / self.h).clamp(0.0, self.nx - 1)
+        v = ((xy[..., 1] - self.y0) / self.h).clamp(0.0, self.ny - 1)
+        # snap coordinates within rounding noise of a grid line onto it, so vertices return their stored
+        # height exactly (changes the result by < 1e-4 cell * slope)
+        snap = 2.0 * torch.finfo(u.dtype).eps * max(self.nx, self.ny)
+        u = torch.where((u - u.round()).abs() < snap, u.round(), u)
+        v = torch.where((v - v.round()).abs() < snap, v.round(), v)
+        i = u.floor().clamp(max=self.nx - 2)
+        j = v.floor().clamp(max=self.ny - 2)
+        fx = u - i
+        fy = v - j
+        base = j.long() * self.nx + i.long()
+        h00 = grid[base].to(xy.dtype)
+        h10 = grid[base + 1].to(xy.dtype)  # +x
+        h01 = grid[base + self.nx].to(xy.dtype)  # +y
+        h11 = grid[base + self.nx + 1].to(xy.dtype)
+        # lower-right triangle (fx >= fy): (0,0) (1,0) (1,1); upper-left (fx < fy): (0,0) (0,1) (1,1)
+        lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)
+        upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)
+        return torch.where(fx >= fy, lower, upper)
+
+    # ------------------------------------------------------------------------------------------------------
+    def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain") -> mujoco.MjsGeom:
+        """Add the ground to ``spec``: one heightfield asset + geom named ``name``, or a plane.
+
+        The geom has friction (cfg.friction, 0.005, 0.0001), condim 3, contype = conaffinity = 1 (robot
+        colliders have contype 1 / conaffinity 0, so they touch it but not each other), group 0.
+        """
+        friction = [float(self.cfg.friction), 0.005, 0.0001]
+        common = dict(name=name, friction=friction, condim=3, contype=1, conaffinity=1, group=0)
+        if self.kind == "plane":
+            return spec.worldbody.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], rgba=[0.5, 0.55, 0.6, 1.0], **common
+            )
+        spec.add_hfield(
+            name=name,
+            nrow=self.ny,
+            ncol=self.nx,
+            size=[0.5 * self.size_x, 0.5 * self.size_y, self.hfield_zscale, float(self.cfg.base_depth)],
+            userdata=self._hfield_data.reshape(-1),
+        )
+        return spec.worldbody.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_HFIELD,
+            hfieldname=name,
+            pos=[self.x0 + 0.5 * self.size_x, self.y0 + 0.5 * self.size_y, self.hfield_z],
+            rgba=[0.45, 0.5, 0.55, 1.0],
+            **common,
+        )
+
+    # ------------------------------------------------------------------------------------------------------
+    def tile_of(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(row, col) long tensors of the tile under ``xy[..., 2]``, clamped to the tile range."""
+        T = self.tile_size
+        r = torch.floor((xy[..., 0] + 0.5 * self.num_rows * T) / T).long().clamp(0, self.num_rows - 1)
+        c = torch.floor((xy[..., 1] + 0.5 * self.num_cols * T) / T).long().clamp(0, self.num_cols - 1)
+        return r, c
+
+    def __repr__(self) -> str:
+        return (
+            f"Terrain(kind={self.kind!r}, rows={self.num_rows}, cols={self.num_cols}, tile={self.tile_size} m, "
+            f"grid={self.ny}x{self.nx} @ {self.h} m, types={self.type_names})"
+        )

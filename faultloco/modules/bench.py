@@ -1,0 +1,166 @@
+"""Timing of one ``FaultPPO.update()`` on a filled rollout storage with synthetic data of the real dims.
+
+The lead calls this on a GPU (e.g. MoE Large vs MLP Large at 16384 envs x 24 steps)::
+
+    from faultloco.modules.bench import benchmark_ppo_update, load_agent_cfg
+    benchmark_ppo_update(load_agent_cfg("moe_large"), num_envs=16384, num_steps=24, device="cuda:0")
+
+Observation groups are random tensors of the env's shapes: ``policy`` [N, P] (216 blind, 216 + heightmap rough),
+``estimator`` [N, E=240], ``critic`` [N, C], labels ``base_lin_vel``, ``fault_class``, ``expert``,
+``joint_health``, ``fault_onehot``. The storage is filled by ``alg.act`` / ``alg.process_env_step`` (so the
+recorded routing decisions exist) and ``compute_returns``; ``update()`` then runs ``repeats`` times on the same
+data (``storage.clear()`` only resets the write cursor).
+"""
+
+from __future__ import annotations
+
+import copy
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.utils import resolve_callable
+
+__all__ = ["benchmark_ppo_update", "load_agent_cfg", "synthetic_obs"]
+
+
+def load_agent_cfg(name: str) -> dict:
+    """Load ``configs/agents/<name>.yaml`` (or a path) as a plain dict."""
+    import os
+
+    import yaml
+
+    path = name
+    if not os.path.exists(path):
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        path = os.path.join(root, "configs", "agents", name if name.endswith(".yaml") else name + ".yaml")
+    with open(path) as f:
+        return yaml.safe_load(f)
+
+
+def synthetic_obs(
+    num_envs: int,
+    policy_dim: int = 216,
+    estimator_dim: int = 240,
+    critic_dim: int = 300,
+    num_experts: int = 4,
+    num_fault_classes: int = 4,
+    device: str = "cpu",
+    generator: torch.Generator | None = None,
+) -> TensorDict:
+    """Random observation TensorDict with every faultloco group."""
+    g = generator
+    fault_class = torch.randint(0, num_fault_classes, (num_envs,), generator=g, device=device)
+    expert = fault_class % num_experts
+    return TensorDict(
+        {
+            "policy": torch.randn(num_envs, policy_dim, generator=g, device=device),
+            "estimator": torch.randn(num_envs, estimator_dim, generator=g, device=device),
+            "critic": torch.randn(num_envs, critic_dim, generator=g, device=device),
+            "base_lin_vel": torch.randn(num_envs, 3, generator=g, device=device),
+            "fault_class": fault_class,
+            "expert": expert,
+            "joint_health": (torch.rand(num_envs, 12, generator=g, device=device) > 0.2).float(),
+            "fault_onehot": torch.nn.functional.one_hot(expert, num_experts).float(),
+        },
+        batch_size=[num_envs],
+        device=device,
+    )
+
+
+class _BenchEnv:
+    """Just the VecEnv attributes ``construct_algorithm`` reads."""
+
+    def __init__(self, num_envs: int, num_actions: int, num_experts: int, num_fault_classes: int, device: str):
+        self.num_envs = num_envs
+        self.num_actions = num_actions
+        self.num_experts = num_experts
+        self.num_fault_classes = num_fault_classes
+        self.device = device
+        self.cfg = {}
+
+
+def _sync(device: str) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def benchmark_ppo_update(
+    agent_cfg: dict,
+    policy_dim: int = 216,
+    estimator_dim: int = 240,
+    critic_dim: int = 300,
+    num_actions: int = 12,
+    num_experts: int = 4,
+    num_fault_classes: int = 4,
+    num_envs: int = 16384,
+    num_steps: int = 24,
+    device: str = "cpu",
+    repeats: int = 3,
+    warmup: int = 1,
+    seed: int = 0,
+) -> dict:
+    """Median / mean wall time of ``alg.update()`` (seconds) and of one rollout ``alg.act`` step.
+
+    Returns a dict with ``update_s`` (median), ``update_mean_s``, ``update_times_s``, ``act_step_s`` (median over
+    the rollout), ``samples_per_s`` (num_envs * num_steps * epochs / update_s), ``actor_params``,
+    ``critic_params``, ``loss`` (the last loss dict) and the sizes used.
+    """
+    from faultloco.runners.runner import fill_model_cfg_from_env
+
+    torch.manual_seed(seed)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    env = _BenchEnv(num_envs, num_actions, num_experts, num_fault_classes, device)
+    cfg = copy.deepcopy(agent_cfg)
+    cfg["actor"] = fill_model_cfg_from_env(cfg["actor"], env)
+    cfg["critic"] = fill_model_cfg_from_env(cfg["critic"], env)
+    cfg["num_steps_per_env"] = num_steps
+    cfg["multi_gpu"] = None
+    obs = synthetic_obs(num_envs, policy_dim, estimator_dim, critic_dim, num_experts, num_fault_classes, device, gen)
+    alg_class = resolve_callable(cfg["algorithm"]["class_name"])
+    alg = alg_class.construct_algorithm(obs, env, cfg, device)
+    alg.train_mode()
+
+    act_times = []
+    with torch.inference_mode():
+        for _ in range(num_steps):
+            obs = synthetic_obs(num_envs, policy_dim, estimator_dim, critic_dim, num_experts, num_fault_classes,
+                                device, gen)  # fmt: skip
+            _sync(device)
+            t0 = time.perf_counter()
+            alg.act(obs)
+            _sync(device)
+            act_times.append(time.perf_counter() - t0)
+            rewards = torch.randn(num_envs, generator=gen, device=device)
+            dones = (torch.rand(num_envs, generator=gen, device=device) < 0.02).long()
+            alg.process_env_step(obs, rewards, dones, {"time_outs": torch.zeros_like(dones)})
+        alg.compute_returns(obs)
+
+    times = []
+    loss = {}
+    for i in range(warmup + repeats):
+        _sync(device)
+        t0 = time.perf_counter()
+        loss = alg.update()
+        _sync(device)
+        if i >= warmup:
+            times.append(time.perf_counter() - t0)
+    update_s = statistics.median(times)
+    return {
+        "update_s": update_s,
+        "update_mean_s": statistics.fmean(times),
+        "update_times_s": times,
+        "act_step_s": statistics.median(act_times),
+        "samples_per_s": num_envs * num_steps * alg.num_learning_epochs / update_s,
+        "actor_params": sum(p.numel() for p in alg.actor.parameters()),
+        "critic_params": sum(p.numel() for p in alg.critic.parameters()),
+        "num_envs": num_envs,
+        "num_steps": num_steps,
+        "policy_dim": policy_dim,
+        "estimator_dim": estimator_dim,
+        "critic_dim": critic_dim,
+        "device": str(device),
+        "loss": {k: float(v) for k, v in loss.items()},
+    }

@@ -1,0 +1,812 @@
+"""Fault-aware Mixture-of-Experts actor and critic for rsl-rl 5.x.
+
+Both classes honour the rsl-rl 5.x model contract (docs/rsl_rl.md §4.4): they are built as
+``Cls(obs, obs_groups, obs_set, output_dim, **cfg)`` and can be named ``"faultloco.modules:MoEActor"`` /
+``"faultloco.modules:MoECritic"`` in a train_cfg.
+
+Structure (paper Sec. II-A, reference.md §7.1)::
+
+    o (actor groups, vel slot optionally replaced by the estimator) -> [normalizer] -> encoder z(o)
+      -> K expert heads e_k(z) -> one-hot selection by the expert index -> a
+
+Size split. A paper size ``[h1, h2, h3]`` ("Large" [128,128,128], "Medium" [64,64,64], "Small" [32,32,32]) maps to
+``encoder_hidden_dims = [h1, h2]`` (Linear-act, Linear-act: the shared latent is ``h2``) and
+``expert_hidden_dims = [h3]`` (each expert: Linear(h2, h3)-act-Linear(h3, d_k)). This is the released
+``use_shared_layers="backbone"`` split (reference.md §7.1).
+
+Routing (actor). The expert index comes from
+
+- ``"label"``: the ``expert`` observation group (ground truth from the env);
+- ``"classifier"``: ``class_to_expert[argmax(FaultClassifier(estimator history))]``;
+- ``"scheduled"``: per sample, the classifier with probability p, else the label; p ramps linearly from 0 to 1
+  between ``routing_schedule = [start_update, end_update]``. The update count is the registered buffer
+  ``update_counter`` (saved in the state_dict), advanced by ``step_schedule()`` once per PPO update.
+
+The base velocity slot ``vel_obs_slice`` of the actor input is filled from ``velocity_input``: ``"true"`` (as in
+the obs), ``"estimator"`` (the detached VelocityEstimator prediction) or ``"scheduled"`` (``velocity_schedule``).
+In eval mode ``eval_routing`` (default ``"classifier"``) and ``eval_velocity_input`` (default ``"estimator"``)
+apply; the ONNX export uses them too.
+
+PPO consistency. When the routing or the velocity input is not a deterministic function of the stored
+observation (classifier / scheduled / estimator), the actor records its rollout decisions
+(``decision_record_spec()`` / ``last_decision_record()``); ``faultloco.runners.FaultPPO`` stores them as extra
+observation keys, and in training mode the actor reuses a recorded decision found in the obs. So the update
+re-evaluates exactly the distribution that generated the action.
+
+Dispatch. With autograd on (training), ``train_dispatch="dense"`` runs every head on every sample and weights
+them by the one-hot (every expert parameter gets a gradient, exactly 0 for unselected experts: DDP-safe);
+``"sparse"`` runs each head on its own samples and touches the parameters of empty experts with a zero term
+(also DDP-safe). Without autograd or in eval mode, ``inference_dispatch="sparse"`` (default) groups samples by
+expert and runs each head on its subset only (C_active = C_enc + C_k per sample); ``"dense"`` avoids the
+per-expert host syncs, which can be faster for huge GPU batches.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from tensordict import TensorDict
+
+from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
+from rsl_rl.utils import resolve_class, resolve_nn_activation, unpad_trajectories
+
+from .aux import HistoryNet, build_aux_net
+from .distribution import MoEGaussianDistribution
+
+__all__ = ["MoEActor", "MoECritic", "ExpertHead", "make_mlp", "ROUTING_MODES", "VELOCITY_MODES"]
+
+ROUTING_MODES = ("label", "classifier", "scheduled")
+VELOCITY_MODES = ("true", "estimator", "scheduled")
+
+RECORD_EXPERT_KEY = "moe_expert_used"
+RECORD_VEL_KEY = "moe_vel_used"
+
+
+def make_mlp(
+    input_dim: int, output_dim: int, hidden_dims: list[int], activation: str, last_activation: str | None = None
+) -> nn.Module:
+    """rsl_rl ``MLP``, or a single Linear (+ activation) when there are no hidden layers."""
+    hidden_dims = list(hidden_dims)
+    if hidden_dims:
+        return MLP(input_dim, output_dim, hidden_dims, activation, last_activation)
+    layers: list[nn.Module] = [nn.Linear(input_dim, output_dim)]
+    if last_activation is not None:
+        layers.append(resolve_nn_activation(last_activation))
+    return nn.Sequential(*layers)
+
+
+def make_encoder(input_dim: int, hidden_dims: list[int], activation: str) -> tuple[nn.Module, int]:
+    """Shared encoder ``input -> h1 -> ... -> h_n`` with an activation after every layer; ``[]`` = identity."""
+    hidden_dims = list(hidden_dims)
+    if not hidden_dims:
+        return nn.Identity(), input_dim
+    return make_mlp(input_dim, hidden_dims[-1], hidden_dims[:-1], activation, last_activation=activation), hidden_dims[
+        -1
+    ]
+
+
+class ExpertHead(nn.Module):
+    """One expert: ``MLP(latent -> expert_hidden -> d_k)`` mapped back to ``out_dim`` (others exactly 0)."""
+
+    def __init__(
+        self, latent_dim: int, hidden_dims: list[int], out_dim: int, joints: list[int] | None, activation: str
+    ) -> None:
+        super().__init__()
+        self.out_dim = int(out_dim)
+        if joints is not None:
+            joints = [int(j) for j in joints]
+            if len(set(joints)) != len(joints) or min(joints) < 0 or max(joints) >= out_dim:
+                raise ValueError(f"expert joints {joints} must be distinct indices in [0, {out_dim})")
+        self.full = joints is None or joints == list(range(out_dim))
+        self.num_outputs = self.out_dim if joints is None else len(joints)
+        self.mlp = make_mlp(latent_dim, self.num_outputs, hidden_dims, activation)
+        self.register_buffer("joints", torch.tensor(joints if joints is not None else list(range(out_dim))))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        y = self.mlp(z)
+        if self.full:
+            return y
+        return y.new_zeros(y.shape[0], self.out_dim).index_copy(1, self.joints, y)
+
+
+def _flatten_lead(x: torch.Tensor, trailing: int = 1) -> tuple[torch.Tensor, torch.Size]:
+    lead = x.shape[: x.dim() - trailing]
+    return x.reshape(-1, *x.shape[x.dim() - trailing :]), lead
+
+
+class _MoEBase(nn.Module):
+    """Shared encoder + K expert heads + dispatch. Subclasses decide the routing."""
+
+    is_recurrent: bool = False
+
+    def _build_trunk(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        num_experts: int,
+        encoder_hidden_dims: list[int],
+        expert_hidden_dims: list[int],
+        activation: str,
+        obs_normalization: bool,
+        expert_output_joints: list[list[int]] | None,
+        train_dispatch: str,
+        inference_dispatch: str,
+    ) -> None:
+        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        self.output_dim = int(output_dim)
+        self.num_experts = int(num_experts)
+        if self.num_experts < 1:
+            raise ValueError(f"num_experts must be >= 1, got {num_experts}")
+        if train_dispatch not in ("dense", "sparse") or inference_dispatch not in ("dense", "sparse"):
+            raise ValueError("train_dispatch / inference_dispatch must be 'dense' or 'sparse'")
+        self.train_dispatch = train_dispatch
+        self.inference_dispatch = inference_dispatch
+        self.obs_normalization = obs_normalization
+        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
+        self.encoder, self.latent_dim = make_encoder(self.obs_dim, encoder_hidden_dims, activation)
+        if expert_output_joints is not None and len(expert_output_joints) != self.num_experts:
+            raise ValueError(
+                f"expert_output_joints has {len(expert_output_joints)} entries but num_experts = {self.num_experts}"
+            )
+        self.experts = nn.ModuleList(
+            ExpertHead(
+                self.latent_dim,
+                expert_hidden_dims,
+                self.output_dim,
+                None if expert_output_joints is None else expert_output_joints[k],
+                activation,
+            )
+            for k in range(self.num_experts)
+        )
+
+    # -- observation helpers -------------------------------------------------------------------------------
+    @staticmethod
+    def _get_obs_dim(obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
+        groups = list(obs_groups[obs_set])
+        dim = 0
+        for g in groups:
+            if obs[g].dim() != 2:
+                raise ValueError(f"MoE models only support 1D observation groups, got {tuple(obs[g].shape)} for '{g}'")
+            dim += obs[g].shape[-1]
+        return groups, dim
+
+    def _concat_obs(self, obs: TensorDict) -> torch.Tensor:
+        return torch.cat([obs[g] for g in self.obs_groups], dim=-1)
+
+    @staticmethod
+    def _read_index(obs: TensorDict, key: str, lead: torch.Size) -> torch.Tensor:
+        return obs[key].reshape(lead).long()
+
+    # -- dispatch -------------------------------------------------------------------------------------------
+    def _use_sparse(self) -> bool:
+        if torch.is_grad_enabled() and self.training:
+            return self.train_dispatch == "sparse"
+        return self.inference_dispatch == "sparse"
+
+    def mix_experts(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+        """Output of the selected expert per sample. ``z`` [B, L], ``expert`` [B] long -> [B, output_dim]."""
+        if not self._use_sparse():
+            onehot = F.one_hot(expert, self.num_experts)
+            out = None
+            for k, head in enumerate(self.experts):
+                y = head(z) * onehot[:, k : k + 1].to(z.dtype)
+                out = y if out is None else out + y
+            return out  # type: ignore[return-value]
+        grad = torch.is_grad_enabled()
+        out = z.new_zeros(z.shape[0], self.output_dim)
+        for k, head in enumerate(self.experts):
+            idx = torch.nonzero(expert == k).squeeze(-1)
+            if idx.numel() == 0:
+                if grad and self.training:
+                    # keep every expert in the autograd graph (zero gradient): DDP buckets stay aligned
+                    out = out + 0.0 * sum(p.sum() for p in head.parameters())
+                continue
+            y = head(z.index_select(0, idx))
+            if grad:
+                out = out.to(y.dtype).index_copy(0, idx, y)
+            else:
+                out = out.to(y.dtype)
+                out.index_copy_(0, idx, y)
+        return out
+
+    # -- rsl-rl contract: recurrent no-ops -----------------------------------------------------------------
+    def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
+        pass
+
+    def get_hidden_state(self) -> HiddenState:
+        return None
+
+    def detach_hidden_state(self, dones: torch.Tensor | None = None) -> None:
+        pass
+
+
+class MoEActor(_MoEBase):
+    """Fault-aware MoE actor with velocity estimator and fault classifier as submodules."""
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        num_experts: int | str = "auto",
+        num_fault_classes: int | str | None = "auto",
+        encoder_hidden_dims: tuple[int, ...] | list[int] = (128, 128),
+        expert_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+        expert_output_joints: list[list[int]] | None = None,
+        class_to_expert: list[int] | None = None,
+        routing: str = "label",
+        routing_schedule: tuple[int, int] | list[int] = (0, 1),
+        eval_routing: str = "classifier",
+        velocity_input: str = "true",
+        velocity_schedule: tuple[int, int] | list[int] = (0, 1),
+        eval_velocity_input: str = "estimator",
+        vel_obs_slice: tuple[int, int] | list[int] | None = (0, 3),
+        estimator_cfg: dict | str | None = "mlp",
+        classifier_cfg: dict | str | None = "mlp",
+        history_length: int = 5,
+        aux_obs_normalization: bool = False,
+        train_dispatch: str = "dense",
+        inference_dispatch: str = "sparse",
+        estimator_group: str = "estimator",
+        expert_group: str = "expert",
+        fault_class_group: str = "fault_class",
+        vel_label_group: str = "base_lin_vel",
+    ) -> None:
+        """See the module docstring. ``estimator_cfg`` / ``classifier_cfg``: dict of ``HistoryNet`` kwargs
+        (``type: mlp|tcn``, ``hidden_dims``, ``channels``, ...), a type string, or None to disable."""
+        super().__init__()
+        if num_experts == "auto" or num_experts is None:
+            if expert_output_joints is None:
+                raise ValueError(
+                    "MoEActor: num_experts is 'auto'; set it explicitly or build through FaultLocoRunner, "
+                    "which fills it from env.num_experts"
+                )
+            num_experts = len(expert_output_joints)
+        self._build_trunk(
+            obs, obs_groups, obs_set, output_dim, int(num_experts), list(encoder_hidden_dims),
+            list(expert_hidden_dims), activation, obs_normalization, expert_output_joints, train_dispatch,
+            inference_dispatch,
+        )  # fmt: skip
+        self.estimator_group = estimator_group
+        self.expert_group = expert_group
+        self.fault_class_group = fault_class_group
+        self.vel_label_group = vel_label_group
+        self.history_length = int(history_length)
+
+        # -- routing / velocity modes (YAML turns an unquoted true into a bool)
+        velocity_input = "true" if velocity_input is True else velocity_input
+        eval_velocity_input = "true" if eval_velocity_input is True else eval_velocity_input
+        for name, value, allowed in (
+            ("routing", routing, ROUTING_MODES),
+            ("eval_routing", eval_routing, ROUTING_MODES[:2]),
+            ("velocity_input", velocity_input, VELOCITY_MODES),
+            ("eval_velocity_input", eval_velocity_input, VELOCITY_MODES[:2]),
+        ):
+            if value not in allowed:
+                raise ValueError(f"MoEActor: {name}='{value}' is not one of {allowed}")
+        self.routing, self.eval_routing = routing, eval_routing
+        self.velocity_input, self.eval_velocity_input = velocity_input, eval_velocity_input
+        self.routing_schedule = (int(routing_schedule[0]), int(routing_schedule[1]))
+        self.velocity_schedule = (int(velocity_schedule[0]), int(velocity_schedule[1]))
+        self.vel_obs_slice = None if vel_obs_slice is None else (int(vel_obs_slice[0]), int(vel_obs_slice[1]))
+        if self.vel_obs_slice is not None:
+            s0, s1 = self.vel_obs_slice
+            if not (0 <= s0 < s1 <= self.obs_dim):
+                raise ValueError(f"vel_obs_slice {vel_obs_slice} outside the actor input of dim {self.obs_dim}")
+        self.register_buffer("update_counter", torch.zeros((), dtype=torch.long))
+
+        # -- aux networks on the estimator history
+        if isinstance(estimator_cfg, str):
+            estimator_cfg = {"type": estimator_cfg}
+        if isinstance(classifier_cfg, str):
+            classifier_cfg = {"type": classifier_cfg}
+        needs_est_group = estimator_cfg is not None or classifier_cfg is not None
+        if needs_est_group and estimator_group not in obs.keys():
+            raise ValueError(f"MoEActor: observation group '{estimator_group}' (estimator history) is missing")
+        self.estimator_dim = obs[estimator_group].shape[-1] if needs_est_group else 0
+        for cfg in (estimator_cfg, classifier_cfg):
+            if cfg is not None:
+                cfg.setdefault("history_length", self.history_length)
+        self.aux_obs_normalization = aux_obs_normalization
+        self.aux_normalizer = (
+            EmpiricalNormalization(self.estimator_dim) if aux_obs_normalization and needs_est_group else nn.Identity()
+        )
+        self.estimator: HistoryNet | None = build_aux_net("velocity", self.estimator_dim, estimator_cfg)
+        if class_to_expert is not None:
+            class_to_expert = [int(c) for c in class_to_expert]
+            if num_fault_classes not in ("auto", None) and int(num_fault_classes) != len(class_to_expert):
+                raise ValueError(
+                    f"class_to_expert has {len(class_to_expert)} entries but num_fault_classes = {num_fault_classes}"
+                )
+            num_fault_classes = len(class_to_expert)
+        elif num_fault_classes in ("auto", None):
+            num_fault_classes = self.num_experts
+        self.num_fault_classes = int(num_fault_classes)
+        if class_to_expert is None:
+            if self.num_fault_classes != self.num_experts:
+                raise ValueError(
+                    f"num_fault_classes ({self.num_fault_classes}) != num_experts ({self.num_experts}): "
+                    "give class_to_expert (expert index of every fault class)"
+                )
+            class_to_expert = list(range(self.num_experts))
+        if min(class_to_expert) < 0 or max(class_to_expert) >= self.num_experts:
+            raise ValueError(f"class_to_expert {class_to_expert} has entries outside [0, {self.num_experts})")
+        self.register_buffer("class_to_expert", torch.tensor(class_to_expert, dtype=torch.long))
+        self.classifier: HistoryNet | None = build_aux_net(
+            "fault", self.estimator_dim, classifier_cfg, self.num_fault_classes
+        )
+        uses_cls = {routing, eval_routing} & {"classifier", "scheduled"}
+        if uses_cls and self.classifier is None:
+            raise ValueError(f"MoEActor: routing {sorted(uses_cls)} needs the fault classifier (classifier_cfg)")
+        uses_est = {velocity_input, eval_velocity_input} & {"estimator", "scheduled"}
+        if uses_est and (self.estimator is None or self.vel_obs_slice is None):
+            raise ValueError(
+                f"MoEActor: velocity input {sorted(uses_est)} needs the velocity estimator and vel_obs_slice"
+            )
+        if self.vel_obs_slice is not None and self.vel_obs_slice[1] - self.vel_obs_slice[0] != 3 and uses_est:
+            raise ValueError("vel_obs_slice must span 3 dims (base linear velocity)")
+
+        # -- distribution (per-expert std, active dims from expert_output_joints)
+        self.distribution = self._build_distribution(distribution_cfg)
+        self._last_record: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------------------------------------------
+    def _build_distribution(self, distribution_cfg: dict | None) -> nn.Module:
+        if distribution_cfg is None:
+            distribution_cfg = {"class_name": "faultloco.modules.distribution:MoEGaussianDistribution"}
+        dist_class, dist_cfg = resolve_class(distribution_cfg)
+        if issubclass(dist_class, MoEGaussianDistribution):
+            mask = torch.zeros(self.num_experts, self.output_dim)
+            for k, head in enumerate(self.experts):
+                mask[k, head.joints] = 1.0
+            return dist_class(self.output_dim, num_experts=self.num_experts, active_mask=mask, **dist_cfg)
+        if any(not h.full for h in self.experts):
+            raise ValueError("expert_output_joints needs MoEGaussianDistribution (masked log-prob / entropy / KL)")
+        dist = dist_class(self.output_dim, **dist_cfg)
+        if dist.input_dim != self.output_dim:
+            raise ValueError("MoEActor supports distributions whose MLP input equals the action dim (Gaussian)")
+        return dist
+
+    # -- schedules ------------------------------------------------------------------------------------------
+    def step_schedule(self) -> None:
+        """Advance the update counter (called once per PPO update by FaultPPO)."""
+        self.update_counter += 1
+
+    def _ramp(self, schedule: tuple[int, int]) -> torch.Tensor:
+        start, end = schedule
+        return ((self.update_counter.float() - start) / max(end - start, 1)).clamp(0.0, 1.0)
+
+    def schedule_probs(self) -> dict[str, float]:
+        """Current probability of classifier routing / estimator velocity in training mode."""
+        p_r = {"label": 0.0, "classifier": 1.0}.get(self.routing)
+        p_v = {"true": 0.0, "estimator": 1.0}.get(self.velocity_input)
+        return {
+            "classifier_routing": float(self._ramp(self.routing_schedule)) if p_r is None else p_r,
+            "estimator_velocity": float(self._ramp(self.velocity_schedule)) if p_v is None else p_v,
+        }
+
+    # -- aux networks ---------------------------------------------------------------------------------------
+    def _est_input(self, obs: TensorDict) -> torch.Tensor:
+        return self.aux_normalizer(obs[self.estimator_group])
+
+    def estimate_velocity(self, obs: TensorDict) -> torch.Tensor:
+        return self.estimator(self._est_input(obs))  # type: ignore[misc]
+
+    def fault_logits(self, obs: TensorDict) -> torch.Tensor:
+        return self.classifier(self._est_input(obs))  # type: ignore[misc]
+
+    def classifier_expert(self, obs: TensorDict) -> torch.Tensor:
+        """Expert chosen by the classifier: ``class_to_expert[argmax logits]``."""
+        return self.class_to_expert[self.fault_logits(obs).argmax(dim=-1)]
+
+    # -- decisions ------------------------------------------------------------------------------------------
+    @property
+    def _records_expert(self) -> bool:
+        return self.routing != "label"
+
+    @property
+    def _records_velocity(self) -> bool:
+        return self.velocity_input != "true"
+
+    def decision_record_spec(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+        """Per-sample shape and dtype of the rollout decisions FaultPPO must store with the observations."""
+        spec: dict[str, tuple[tuple[int, ...], torch.dtype]] = {}
+        if self._records_expert:
+            spec[RECORD_EXPERT_KEY] = ((), torch.long)
+        if self._records_velocity:
+            spec[RECORD_VEL_KEY] = ((3,), torch.float32)
+        return spec
+
+    def last_decision_record(self) -> dict[str, torch.Tensor] | None:
+        """Decisions of the last training-mode forward that computed them (None if none)."""
+        return self._last_record
+
+    def _route(self, obs: TensorDict, mode: str, lead: torch.Size) -> torch.Tensor:
+        if mode == "label":
+            return self._read_index(obs, self.expert_group, lead)
+        cls_expert = self.classifier_expert(obs).reshape(lead)
+        if mode == "classifier":
+            return cls_expert
+        label = self._read_index(obs, self.expert_group, lead)
+        use_cls = torch.rand(lead, device=cls_expert.device) < self._ramp(self.routing_schedule)
+        return torch.where(use_cls, cls_expert, label)
+
+    def _velocity(self, obs: TensorDict, x: torch.Tensor, mode: str) -> torch.Tensor | None:
+        if mode == "true":
+            return None
+        est = self.estimate_velocity(obs).detach().reshape(*x.shape[:-1], 3).to(x.dtype)
+        if mode == "estimator":
+            return est
+        s0, s1 = self.vel_obs_slice  # type: ignore[misc]
+        use_est = torch.rand(x.shape[:-1], device=x.device) < self._ramp(self.velocity_schedule)
+        return torch.where(use_est.unsqueeze(-1), est, x[..., s0:s1])
+
+    def actor_input(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor input (velocity slot filled per the active mode) ``[B, P]`` and expert index ``[B]``."""
+        x = self._concat_obs(obs)
+        x, lead = _flatten_lead(x)
+        routing = self.routing if self.training else self.eval_routing
+        vel_mode = self.velocity_input if self.training else self.eval_velocity_input
+        record: dict[str, torch.Tensor] = {}
+        if self.training and RECORD_EXPERT_KEY in obs.keys():
+            expert = obs[RECORD_EXPERT_KEY].reshape(-1).long()
+        else:
+            expert = self._route(obs, routing, lead).reshape(-1)
+            if self.training and self._records_expert:
+                record[RECORD_EXPERT_KEY] = expert.detach().reshape(lead)
+        if self.training and RECORD_VEL_KEY in obs.keys():
+            vel = obs[RECORD_VEL_KEY].reshape(-1, 3).to(x.dtype)
+        else:
+            vel = self._velocity(obs, x, vel_mode)
+            if vel is not None and self.training and self._records_velocity:
+                record[RECORD_VEL_KEY] = vel.detach().reshape(*lead, 3)
+        if vel is not None:
+            s0, s1 = self.vel_obs_slice  # type: ignore[misc]
+            x = torch.cat([x[:, :s0], vel, x[:, s1:]], dim=-1)
+        if record:
+            self._last_record = record
+        return x, expert
+
+    # -- forward --------------------------------------------------------------------------------------------
+    def forward(
+        self,
+        obs: TensorDict,
+        masks: torch.Tensor | None = None,
+        hidden_state: HiddenState = None,
+        stochastic_output: bool = False,
+    ) -> torch.Tensor:
+        obs = unpad_trajectories(obs, masks) if masks is not None and not self.is_recurrent else obs
+        lead = obs[self.obs_groups[0]].shape[:-1]
+        x, route = self.actor_input(obs)
+        z = self.encoder(self.obs_normalizer(x))
+        mean = self.compute_mean(z, route).reshape(*lead, self.output_dim)
+        if stochastic_output:
+            self.update_distribution(mean, route.reshape(lead) if route is not None else None)
+            return self.distribution.sample()
+        return mean
+
+    def compute_mean(self, z: torch.Tensor, route: torch.Tensor | None) -> torch.Tensor:
+        return self.mix_experts(z, route)  # type: ignore[arg-type]
+
+    def update_distribution(self, mean: torch.Tensor, route: torch.Tensor | None) -> None:
+        if isinstance(self.distribution, MoEGaussianDistribution):
+            self.distribution.update(mean, route)
+        else:
+            self.distribution.update(mean)
+
+    def get_latent(
+        self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state: HiddenState = None
+    ) -> torch.Tensor:
+        """Encoder latent ``z(o)`` ``[B, L]``."""
+        obs = unpad_trajectories(obs, masks) if masks is not None and not self.is_recurrent else obs
+        x, _ = self.actor_input(obs)
+        return self.encoder(self.obs_normalizer(x))
+
+    # -- distribution accessors (rsl-rl contract) -----------------------------------------------------------
+    @property
+    def output_mean(self) -> torch.Tensor:
+        return self.distribution.mean
+
+    @property
+    def output_std(self) -> torch.Tensor:
+        return self.distribution.std
+
+    @property
+    def output_entropy(self) -> torch.Tensor:
+        return self.distribution.entropy
+
+    @property
+    def output_distribution_params(self) -> tuple[torch.Tensor, ...]:
+        return self.distribution.params
+
+    def get_output_log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
+        return self.distribution.log_prob(outputs)
+
+    def get_kl_divergence(
+        self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]
+    ) -> torch.Tensor:
+        return self.distribution.kl_divergence(old_params, new_params)
+
+    def expert_action_std(self) -> torch.Tensor:
+        """Mean std over the active dims of each expert, ``[K]``."""
+        if isinstance(self.distribution, MoEGaussianDistribution):
+            std, mask = self.distribution.expert_std(), self.distribution.active_mask
+            return (std * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
+        d = self.distribution
+        std = d.std_param if d.std_type == "scalar" else d.log_std_param.exp()
+        return std.mean().expand(self.num_experts)
+
+    # -- normalization --------------------------------------------------------------------------------------
+    def update_normalization(self, obs: TensorDict) -> None:
+        if self.obs_normalization:
+            self.obs_normalizer.update(self._concat_obs(obs).reshape(-1, self.obs_dim))  # type: ignore[operator]
+        if self.aux_obs_normalization and self.estimator_dim:
+            self.aux_normalizer.update(obs[self.estimator_group].reshape(-1, self.estimator_dim))  # type: ignore
+
+    # -- auxiliary losses and metrics ----------------------------------------------------------------------
+    @property
+    def aux_loss_names(self) -> list[str]:
+        names = []
+        if self.estimator is not None:
+            names.append("vel_est")
+        if self.classifier is not None:
+            names.append("fault_cls")
+        return names
+
+    def aux_losses(self, obs: TensorDict, masks: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Supervised losses: ``vel_est`` (MSE to ``base_lin_vel``), ``fault_cls`` (CE to ``fault_class``)."""
+        obs = unpad_trajectories(obs, masks) if masks is not None else obs
+        losses: dict[str, torch.Tensor] = {}
+        if self.estimator is not None:
+            losses["vel_est"] = self.estimator.loss(self.estimate_velocity(obs), obs[self.vel_label_group])
+        if self.classifier is not None:
+            losses["fault_cls"] = self.classifier.loss(self.fault_logits(obs), obs[self.fault_class_group])
+        return losses
+
+    def routed_experts(self, obs: TensorDict) -> torch.Tensor:
+        """Expert each sample of ``obs`` was (or would be, in the current mode) routed to, flat ``[B]``."""
+        if RECORD_EXPERT_KEY in obs.keys():
+            return obs[RECORD_EXPERT_KEY].reshape(-1).long()
+        lead = obs[self.obs_groups[0]].shape[:-1]
+        with torch.no_grad():
+            return self._route(obs, self.routing if self.training else self.eval_routing, lead).reshape(-1)
+
+    @torch.no_grad()
+    def aux_metrics(self, obs: TensorDict) -> dict[str, float]:
+        """Classifier accuracy, velocity RMSE, classifier-routing accuracy, per-expert counts and action std."""
+        m: dict[str, float] = {}
+        if self.estimator is not None and self.vel_label_group in obs.keys():
+            err = self.estimate_velocity(obs) - obs[self.vel_label_group]
+            m["Aux/vel_rmse"] = float(err.pow(2).mean().sqrt())
+        if self.classifier is not None and self.fault_class_group in obs.keys():
+            logits = self.fault_logits(obs)
+            pred = logits.argmax(-1).reshape(-1)
+            m["Aux/fault_cls_acc"] = float((pred == obs[self.fault_class_group].reshape(-1).long()).float().mean())
+            if self.expert_group in obs.keys():
+                label = obs[self.expert_group].reshape(-1).long()
+                m["Aux/routing_acc"] = float((self.class_to_expert[pred] == label).float().mean())
+        routed = self.routed_experts(obs)
+        counts = torch.bincount(routed, minlength=self.num_experts)
+        stds = self.expert_action_std()
+        for k in range(self.num_experts):
+            m[f"MoE/expert_{k}_count"] = float(counts[k])
+            m[f"MoE/expert_{k}_std"] = float(stds[k])
+        for name, p in self.schedule_probs().items():
+            m[f"MoE/p_{name}"] = p
+        return m
+
+    # -- export ---------------------------------------------------------------------------------------------
+    def as_jit(self) -> nn.Module:
+        return _TorchMoEActor(self)
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        return _OnnxMoEActor(self, verbose)
+
+
+class MoECritic(_MoEBase):
+    """MoE value function: same encoder/expert structure, output 1 per expert, always routed by the label."""
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        num_experts: int | str = "auto",
+        encoder_hidden_dims: tuple[int, ...] | list[int] = (128, 128),
+        expert_hidden_dims: tuple[int, ...] | list[int] = (128,),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        expert_group: str = "expert",
+        train_dispatch: str = "dense",
+        inference_dispatch: str = "sparse",
+    ) -> None:
+        super().__init__()
+        if num_experts in ("auto", None):
+            raise ValueError(
+                "MoECritic: num_experts is 'auto'; set it explicitly or build through FaultLocoRunner, "
+                "which fills it from env.num_experts"
+            )
+        self._build_trunk(
+            obs, obs_groups, obs_set, output_dim, int(num_experts), list(encoder_hidden_dims),
+            list(expert_hidden_dims), activation, obs_normalization, None, train_dispatch, inference_dispatch,
+        )  # fmt: skip
+        self.expert_group = expert_group
+        self.distribution = None
+
+    def forward(
+        self,
+        obs: TensorDict,
+        masks: torch.Tensor | None = None,
+        hidden_state: HiddenState = None,
+        stochastic_output: bool = False,
+    ) -> torch.Tensor:
+        obs = unpad_trajectories(obs, masks) if masks is not None and not self.is_recurrent else obs
+        x, lead = _flatten_lead(self._concat_obs(obs))
+        expert = self._read_index(obs, self.expert_group, lead).reshape(-1)
+        out = self.mix_experts(self.encoder(self.obs_normalizer(x)), expert)
+        return out.reshape(*lead, self.output_dim)
+
+    def get_latent(
+        self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state: HiddenState = None
+    ) -> torch.Tensor:
+        obs = unpad_trajectories(obs, masks) if masks is not None and not self.is_recurrent else obs
+        return self.encoder(self.obs_normalizer(self._concat_obs(obs)))
+
+    def update_normalization(self, obs: TensorDict) -> None:
+        if self.obs_normalization:
+            self.obs_normalizer.update(self._concat_obs(obs).reshape(-1, self.obs_dim))  # type: ignore[operator]
+
+    # A critic has no output distribution (as rsl_rl's MLPModel with distribution_cfg=None).
+    def get_output_log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
+        raise RuntimeError("MoECritic has no output distribution")
+
+    def get_kl_divergence(self, old_params: tuple, new_params: tuple) -> torch.Tensor:
+        raise RuntimeError("MoECritic has no output distribution")
+
+    def as_jit(self) -> nn.Module:
+        return _TorchMoECritic(self)
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        raise NotImplementedError("MoECritic is not exported to ONNX (deployment needs only the actor)")
+
+
+# ==========================================================================================================
+# Export wrappers (deep copies of submodules only; see rsl_rl.md §4.4 item 7)
+# ==========================================================================================================
+class _ExportMoEBase(nn.Module):
+    """Deployment graph: estimator -> velocity slot, classifier -> expert, encoder -> active expert only."""
+
+    def __init__(self, model: MoEActor) -> None:
+        super().__init__()
+        self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.aux_normalizer = copy.deepcopy(model.aux_normalizer)
+        self.encoder = copy.deepcopy(model.encoder)
+        self.experts = copy.deepcopy(model.experts)
+        self.register_buffer("class_to_expert", model.class_to_expert.detach().clone())
+        self.has_estimator = model.estimator is not None
+        self.has_classifier = model.classifier is not None
+        self.estimator = copy.deepcopy(model.estimator) if self.has_estimator else nn.Identity()
+        self.classifier = copy.deepcopy(model.classifier) if self.has_classifier else nn.Identity()
+        self.replace_velocity = model.eval_velocity_input == "estimator"
+        self.route_by_label = model.eval_routing == "label"
+        vs = model.vel_obs_slice if model.vel_obs_slice is not None else (0, 3)
+        self.s0, self.s1 = int(vs[0]), int(vs[1])
+        self.num_experts = model.num_experts
+        self.num_fault_classes = model.num_fault_classes
+        self.policy_dim = model.obs_dim
+        self.estimator_dim = max(model.estimator_dim, 1)
+        self.output_dim = model.output_dim
+
+    def _aux(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        est_in = self.aux_normalizer(estimator_obs)
+        vel = self.estimator(est_in) if self.has_estimator else policy_obs[:, self.s0 : self.s1]
+        if self.has_classifier:
+            logits = self.classifier(est_in)
+        else:
+            logits = torch.zeros(policy_obs.shape[0], self.num_fault_classes, device=policy_obs.device)
+        return vel, logits
+
+    def _latent(self, policy_obs: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+        x = policy_obs
+        if self.replace_velocity:
+            x = torch.cat([x[:, : self.s0], vel, x[:, self.s1 :]], dim=-1)
+        return self.encoder(self.obs_normalizer(x))
+
+
+class _OnnxMoEActor(_ExportMoEBase):
+    """ONNX deployment graph for batch 1. The active expert runs inside nested ``If`` nodes (``torch.cond``)."""
+
+    is_recurrent: bool = False
+
+    def __init__(self, model: MoEActor, verbose: bool = False) -> None:
+        super().__init__(model)
+        self.verbose = verbose
+
+    def _branch(self, k: int):  # noqa: ANN202
+        head = self.experts[k]
+
+        def run(z: torch.Tensor) -> torch.Tensor:
+            return head(z)
+
+        return run
+
+    def _select(self, k: int, e: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        if k == self.num_experts - 1:
+            return self._branch(k)(z)
+        return torch.cond(e == k, self._branch(k), lambda zz: self._select(k + 1, e, zz), (z,))
+
+    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor, *expert_in: torch.Tensor):  # noqa: ANN201
+        vel, logits = self._aux(policy_obs, estimator_obs)
+        if self.route_by_label:
+            expert = expert_in[0].reshape(1).long()
+        else:
+            expert = self.class_to_expert[torch.argmax(logits, dim=-1)]
+        z = self._latent(policy_obs, vel)
+        actions = self._select(0, expert[0], z)
+        return actions, vel, logits, expert
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
+        dummy = (torch.zeros(1, self.policy_dim), torch.zeros(1, self.estimator_dim))
+        if self.route_by_label:
+            dummy = (*dummy, torch.zeros(1, dtype=torch.long))
+        return dummy
+
+    @property
+    def input_names(self) -> list[str]:
+        names = ["policy_obs", "estimator_obs"]
+        return [*names, "expert_in"] if self.route_by_label else names
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["actions", "base_lin_vel", "fault_logits", "expert"]
+
+
+class _TorchMoEActor(_ExportMoEBase):
+    """TorchScript-able deployment module (any batch size); forward returns the actions."""
+
+    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor) -> torch.Tensor:
+        vel, logits = self._aux(policy_obs, estimator_obs)
+        expert = self.class_to_expert[torch.argmax(logits, dim=-1)]
+        z = self._latent(policy_obs, vel)
+        out = torch.zeros(z.shape[0], self.output_dim, dtype=z.dtype, device=z.device)
+        for k, head in enumerate(self.experts):
+            idx = torch.nonzero(expert == k).squeeze(-1)
+            if idx.numel() > 0:
+                out = out.index_copy(0, idx, head(z.index_select(0, idx)))
+        return out
+
+    @torch.jit.export
+    def reset(self) -> None:
+        pass
+
+
+class _TorchMoECritic(nn.Module):
+    def __init__(self, model: MoECritic) -> None:
+        super().__init__()
+        self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.encoder = copy.deepcopy(model.encoder)
+        self.experts = copy.deepcopy(model.experts)
+        self.output_dim = model.output_dim
+
+    def forward(self, x: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+        z = self.encoder(self.obs_normalizer(x))
+        out = torch.zeros(z.shape[0], self.output_dim, dtype=z.dtype, device=z.device)
+        for k, head in enumerate(self.experts):
+            idx = torch.nonzero(expert == k).squeeze(-1)
+            if idx.numel() > 0:
+                out = out.index_copy(0, idx, head(z.index_select(0, idx)))
+        return out
+
+    @torch.jit.export
+    def reset(self) -> None:
+        pass

@@ -1,0 +1,18 @@
+"""faultloco training pieces on rsl-rl 5.5: FaultPPO (PPO + auxiliary losses), FaultLocoRunner, ONNX export."""
+
+from .export import count_if_nodes, export_policy_onnx, model_report, onnx_latency, verify_onnx
+from .ppo import FaultPPO
+from .runner import FaultLocoRunner, FaultLogger, check_state_dict_compatible, fill_model_cfg_from_env
+
+__all__ = [
+    "FaultLocoRunner",
+    "FaultLogger",
+    "FaultPPO",
+    "check_state_dict_compatible",
+    "count_if_nodes",
+    "export_policy_onnx",
+    "fill_model_cfg_from_env",
+    "model_report",
+    "onnx_latency",
+    "verify_onnx",
+]

@@ -1,0 +1,162 @@
+"""OnPolicyRunner for faultloco: config filling from the env, MoE metrics logging, atomic checkpoints with env
+state, architecture checks on load, ONNX export of the deployment graph."""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import os
+import tempfile
+
+import torch
+
+from rsl_rl.env import VecEnv
+from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import resolve_callable
+from rsl_rl.utils.logger import Logger
+
+__all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env"]
+
+ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
+
+
+def fill_model_cfg_from_env(model_cfg: dict, env: VecEnv) -> dict:
+    """Return a copy of a model cfg with ``num_experts`` / ``num_fault_classes`` filled from the env where they are
+    missing or ``"auto"`` (only for classes whose constructor takes them: never added to an ``MLPModel`` cfg)."""
+    cfg = copy.deepcopy(model_cfg)
+    cls = resolve_callable(cfg["class_name"])
+    try:
+        params = inspect.signature(cls.__init__).parameters
+    except (TypeError, ValueError):
+        params = {}
+    accepts_kwargs = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    for key in ENV_FILLED_KEYS:
+        if key in cfg:
+            if cfg[key] not in ("auto", None):
+                continue
+        elif not (key in params or accepts_kwargs):
+            continue
+        value = getattr(env, key, None)
+        if value is None:
+            if cfg.get(key) == "auto":
+                raise ValueError(f"{cls.__name__}: {key}='auto' but the env has no attribute '{key}'")
+            continue
+        cfg[key] = int(value)
+    return cfg
+
+
+def check_state_dict_compatible(model: torch.nn.Module, state_dict: dict, name: str) -> None:
+    """Raise a ValueError naming missing / unexpected keys and shape mismatches between a model and a state dict."""
+    own = model.state_dict()
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    shapes = [
+        f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in own
+        if k in state_dict and hasattr(state_dict[k], "shape") and tuple(state_dict[k].shape) != tuple(own[k].shape)
+    ]
+    if missing or unexpected or shapes:
+        lines = [f"Checkpoint {name} does not match the {type(model).__name__} architecture of this config:"]
+        if shapes:
+            lines.append("  shape mismatches: " + "; ".join(shapes[:12]) + (" ..." if len(shapes) > 12 else ""))
+        if missing:
+            lines.append("  missing in checkpoint: " + ", ".join(missing[:12]) + (" ..." if len(missing) > 12 else ""))
+        if unexpected:
+            lines.append(
+                "  unexpected in checkpoint: " + ", ".join(unexpected[:12]) + (" ..." if len(unexpected) > 12 else "")
+            )
+        raise ValueError("\n".join(lines))
+
+
+class FaultLogger(Logger):
+    """rsl_rl Logger that writes loss-dict entries whose key contains a ``/`` (``Aux/...``, ``MoE/...``) under that
+    tag verbatim instead of ``Loss/<key>``, and prints them in their own block."""
+
+    def log(self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, loss_dict: dict,  # type: ignore[override]
+            learning_rate: float, action_std: torch.Tensor, rnd_weight: float | None, print_minimal: bool = False,
+            width: int = 80, pad: int = 40) -> None:  # fmt: skip
+        losses = {k: v for k, v in loss_dict.items() if "/" not in k}
+        metrics = {k: v for k, v in loss_dict.items() if "/" in k}
+        super().log(it, start_it, total_it, collect_time, learn_time, losses, learning_rate, action_std, rnd_weight,
+                    print_minimal, width, pad)  # fmt: skip
+        self.last_metrics = metrics
+        if self.writer is not None and metrics:
+            for key, value in metrics.items():
+                self.writer.add_scalar(key, value, it)
+            if not print_minimal:
+                print("\n".join(f"{key + ':':>{pad}} {value:.4f}" for key, value in metrics.items()))
+
+
+class FaultLocoRunner(OnPolicyRunner):
+    """OnPolicyRunner + env-filled MoE sizes, MoE/aux metrics, atomic checkpoints, env state, ONNX deployment."""
+
+    def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
+        train_cfg = copy.deepcopy(train_cfg)
+        for side in ("actor", "critic"):
+            train_cfg[side] = fill_model_cfg_from_env(train_cfg[side], env)
+        super().__init__(env, train_cfg, log_dir, device)
+        self.logger = FaultLogger(
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
+        )
+
+    # -- checkpoints ----------------------------------------------------------------------------------------
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """Atomic save (temp file in the same directory, then ``os.replace``) with the env state in ``infos``."""
+        infos = dict(infos) if infos else {}
+        get_state = getattr(self.env, "get_state", None)
+        if callable(get_state):
+            infos["env_state"] = get_state()
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = infos
+        directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp_" + os.path.basename(path) + ".", dir=directory)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(saved, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+        self.logger.save_model(path, self.current_learning_iteration)
+
+    def load(
+        self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
+    ) -> dict:
+        """Load a checkpoint; a wrong architecture raises a ValueError naming the keys / shapes. ``load_cfg`` may
+        also set ``"env_state": False`` to skip restoring the env state."""
+        loaded = torch.load(path, weights_only=False, map_location=map_location)
+        cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
+                                                     "iteration": True, "rnd": True}  # fmt: skip
+        if cfg.get("actor"):
+            check_state_dict_compatible(self.alg.get_policy(), loaded["actor_state_dict"], "actor")
+        if cfg.get("critic"):
+            check_state_dict_compatible(self.alg._raw_critic, loaded["critic_state_dict"], "critic")
+        alg_cfg = {k: v for k, v in cfg.items() if k != "env_state"}
+        if self.alg.load(loaded, alg_cfg, strict):
+            self.current_learning_iteration = loaded["iter"]
+        infos = loaded.get("infos") or {}
+        set_state = getattr(self.env, "set_state", None)
+        if cfg.get("env_state", True) and "env_state" in infos and callable(set_state):
+            set_state(infos["env_state"])
+        return loaded.get("infos")  # type: ignore[return-value]
+
+    # -- export ---------------------------------------------------------------------------------------------
+    def export_policy_to_onnx(
+        self, path: str, filename: str = "policy.onnx", verbose: bool = False, check: bool = True
+    ) -> str:
+        """Export the deployment graph (see faultloco.runners.export); returns the file path."""
+        from .export import export_policy_onnx
+
+        return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)

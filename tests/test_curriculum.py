@@ -1,0 +1,130 @@
+"""Terrain curriculum (faultloco/envs/curriculum.py)."""
+
+import pytest
+import torch
+
+from faultloco.envs.curriculum import TerrainCurriculum
+
+
+def make(n=8, rows=10, cols=20, seed=0, **cfg):
+    return TerrainCurriculum(cfg, n, rows, cols, "cpu", torch.Generator().manual_seed(seed), tile_size=8.0)
+
+
+def zeros(n):
+    return torch.zeros(n, dtype=torch.long)
+
+
+def test_columns_even_split_and_initial_levels():
+    tc = make(n=4000)
+    assert tc.cols.tolist()[:200] == [0] * 200 and tc.cols.tolist()[-200:] == [19] * 200
+    assert torch.equal(torch.bincount(tc.cols), torch.full((20,), 200))
+    assert tc.levels.min() == 0 and tc.levels.max() == 5
+    assert len(tc.levels.unique()) == 6
+    tc = make(n=4000, max_init_level=None)
+    assert tc.levels.max() == 9
+
+
+def test_promote_and_demote():
+    tc = make(n=4, mode="game")
+    tc.levels.copy_(torch.tensor([3, 3, 3, 0]))
+    distance = torch.tensor([4.5, 2.0, 0.5, 0.1])
+    speed = torch.tensor([0.3, 0.3, 0.3, 0.3])  # demote below 0.5 * 0.3 * 20 = 3 m
+    out = tc.update(torch.ones(4, dtype=torch.bool), distance, speed, 20.0, zeros(4))
+    assert out.tolist() == [4, 2, 2, 0]  # promoted, demoted, demoted, floor at 0
+
+
+def test_demote_uses_command_and_episode_time():
+    tc = make(n=3)
+    tc.levels.copy_(torch.tensor([3, 3, 3]))
+    distance = torch.tensor([1.0, 1.0, 1.0])
+    speed = torch.tensor([0.0, 0.3, 0.3])
+    time = torch.tensor([20.0, 20.0, 5.0])  # required 0, 3, 0.75 m
+    assert tc.update(torch.ones(3, dtype=torch.bool), distance, speed, time, zeros(3)).tolist() == [3, 2, 3]
+
+
+def test_only_masked_envs_change():
+    tc = make(n=4)
+    tc.levels.copy_(torch.tensor([3, 3, 3, 3]))
+    mask = torch.tensor([True, False, True, False])
+    tc.update(mask, torch.full((4,), 5.0), torch.zeros(4), 20.0, zeros(4))
+    assert tc.levels.tolist() == [4, 3, 4, 3]
+
+
+def test_caps_per_expert_and_redraw_beyond_top():
+    tc = make(n=3000, seed=1)
+    tc.levels.copy_(torch.tensor([9, 4, 1]).repeat(1000))
+    expert = torch.tensor([0, 1, 3]).repeat(1000)
+    tc.update(torch.ones(3000, dtype=torch.bool), torch.full((3000,), 10.0), torch.zeros(3000), 20.0, expert)
+    lv = tc.levels.view(1000, 3)
+    assert lv[:, 0].max() == 9 and lv[:, 0].min() == 0 and len(lv[:, 0].unique()) == 10
+    assert lv[:, 1].max() == 4 and len(lv[:, 1].unique()) == 5
+    assert set(lv[:, 2].tolist()) == {0, 1}
+
+
+def test_stay_at_top():
+    tc = make(n=3, beyond_top="stay")
+    tc.levels.copy_(torch.tensor([9, 4, 1]))
+    tc.update(torch.ones(3, dtype=torch.bool), torch.full((3,), 10.0), torch.zeros(3), 20.0, torch.tensor([0, 2, 3]))
+    assert tc.levels.tolist() == [9, 4, 1]
+
+
+def test_new_fault_with_lower_cap_pulls_level_down():
+    tc = make(n=200, beyond_top="stay")
+    tc.levels.fill_(7)
+    tc.update(torch.ones(200, dtype=torch.bool), torch.full((200,), 2.0), torch.zeros(200), 20.0, torch.full((200,), 3))
+    assert torch.all(tc.levels == 1)
+
+
+def test_random_capped_reproduces_reference():
+    tc = make(n=6000, mode="random_capped", seed=2)
+    expert = torch.tensor([0, 1, 2, 3]).repeat(1500)
+    tc.update(torch.ones(6000, dtype=torch.bool), torch.zeros(6000), torch.zeros(6000), 20.0, expert)
+    lv = tc.levels.view(1500, 4)
+    for e, cap in enumerate([9, 4, 4, 1]):
+        counts = torch.bincount(lv[:, e], minlength=cap + 1).float()
+        assert lv[:, e].max() == cap and len(counts) == cap + 1
+        assert torch.all((counts / 1500 - 1 / (cap + 1)).abs() < 0.05)
+    caps = {name: 1 for name in ["healthy", "front_leg", "rear_leg", "rear_pair"]}
+    moe = make(n=500, mode="random_capped", level_caps=caps)
+    moe.update(torch.ones(500, dtype=torch.bool), torch.zeros(500), torch.zeros(500), 20.0, torch.arange(500) % 4)
+    assert set(moe.levels.tolist()) == {0, 1}
+
+
+def test_pattern_caps_override_expert_caps():
+    tc = make(n=2, beyond_top="stay", pattern_caps={"FL_calf": 7})
+    tc.bind_fault_classes(["no_fail", "LF", "LF_calf"])
+    tc.levels.copy_(torch.tensor([9, 9]))
+    tc.update(torch.ones(2, dtype=torch.bool), torch.full((2,), 10.0), torch.zeros(2), 20.0,
+              torch.tensor([1, 1]), fault_class=torch.tensor([1, 2]))
+    assert tc.levels.tolist() == [4, 7]
+
+
+def test_reset_levels_respects_caps():
+    tc = make(n=1000, max_init_level=5)
+    tc.reset_levels(torch.ones(1000, dtype=torch.bool), torch.tensor([0, 3]).repeat(500))
+    assert tc.levels.view(500, 2)[:, 0].max() == 5
+    assert tc.levels.view(500, 2)[:, 1].max() == 1
+
+
+def test_fixed_mode_and_mean_level():
+    tc = make(n=4, mode="fixed")
+    tc.levels.copy_(torch.tensor([2, 2, 4, 4]))
+    tc.update(torch.ones(4, dtype=torch.bool), torch.full((4,), 10.0), torch.zeros(4), 20.0, zeros(4))
+    assert tc.levels.tolist() == [2, 2, 4, 4]
+    assert tc.mean_level.dim() == 0 and float(tc.mean_level) == 3.0
+
+
+def test_state_round_trip():
+    a, b = make(n=64, seed=1), make(n=64, seed=2)
+    a.update(torch.ones(64, dtype=torch.bool), torch.rand(64) * 8, torch.rand(64), 20.0, torch.arange(64) % 4)
+    b.set_state(a.get_state())
+    assert torch.equal(a.levels, b.levels) and torch.equal(a.cols, b.cols)
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="curriculum.mode"):
+        make(mode="ladder")
+    with pytest.raises(ValueError, match="unknown experts"):
+        make(level_caps={"three_legs": 3})
+    with pytest.raises(ValueError, match="unknown key curriculum.caps"):
+        make(caps={})

@@ -1,0 +1,138 @@
+"""FaultPPO: exact stock-PPO regression, joint auxiliary losses, recorded rollout decisions, schedule counter,
+and the update benchmark on small sizes."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+
+from rsl_rl.algorithms import PPO
+from rsl_rl.utils import resolve_callable
+
+from faultloco.modules.bench import benchmark_ppo_update, load_agent_cfg
+from faultloco.runners import FaultPPO
+
+try:
+    from tests.toy_env import ToyFaultEnv, small_train_cfg
+except ImportError:
+    from toy_env import ToyFaultEnv, small_train_cfg
+
+
+def build_and_update(cfg: dict, num_steps: int = 8, seed: int = 0, do_update: bool = True):  # noqa: ANN201
+    cfg = copy.deepcopy(cfg)
+    cfg["multi_gpu"] = None
+    cfg["num_steps_per_env"] = num_steps
+    env = ToyFaultEnv(num_envs=16, seed=seed)
+    obs = env.get_observations()
+    torch.manual_seed(seed)
+    alg = resolve_callable(cfg["algorithm"]["class_name"]).construct_algorithm(obs, env, cfg, "cpu")
+    alg.train_mode()
+    torch.manual_seed(seed + 1)
+    with torch.inference_mode():
+        for _ in range(num_steps):
+            actions = alg.act(obs)
+            obs, rew, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rew, dones, extras)
+        alg.compute_returns(obs)
+    torch.manual_seed(seed + 2)
+    loss = alg.update() if do_update else None
+    return alg, loss
+
+
+def stock(cfg: dict) -> dict:
+    cfg = copy.deepcopy(cfg)
+    cfg["algorithm"]["class_name"] = "PPO"
+    cfg["algorithm"].pop("aux_loss_coefs", None)
+    return cfg
+
+
+def assert_same_params(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    for (n, pa), (_, pb) in zip(a.named_parameters(), b.named_parameters()):
+        assert torch.equal(pa, pb), n
+
+
+@pytest.mark.parametrize("actor", ["mlp", "moe"])
+def test_matches_stock_ppo_without_aux(actor: str) -> None:
+    cfg = small_train_cfg(actor, aux_loss_coefs={"vel_est": 0.0, "fault_cls": 0.0} if actor == "moe" else {})
+    fault, loss_f = build_and_update(cfg)
+    ref, loss_r = build_and_update(stock(cfg))
+    assert isinstance(fault, FaultPPO) and type(ref) is PPO
+    before, _ = build_and_update(cfg, do_update=False)
+    assert not torch.equal(next(before.actor.parameters()), next(fault.actor.parameters()))  # it did update
+    assert_same_params(fault.actor, ref.actor)
+    assert_same_params(fault.critic, ref.critic)
+    assert fault.learning_rate == ref.learning_rate
+    for k in ("value", "surrogate", "entropy"):
+        assert loss_f[k] == pytest.approx(loss_r[k], rel=1e-6)
+    if actor == "moe":
+        assert {"vel_est", "fault_cls", "Aux/fault_cls_acc", "Aux/vel_rmse", "MoE/expert_0_count",
+                "MoE/expert_3_std"} <= set(loss_f)  # fmt: skip
+        counts = sum(loss_f[f"MoE/expert_{k}_count"] for k in range(4))
+        assert counts == 16 * 8
+    else:
+        assert set(loss_f) == {"value", "surrogate", "entropy"}
+
+
+def test_aux_losses_join_the_ppo_step() -> None:
+    cfg = small_train_cfg("moe", aux_loss_coefs={"vel_est": 1.0, "fault_cls": 1.0})
+    fault, loss = build_and_update(cfg)
+    ref, _ = build_and_update(stock(cfg))
+    before, _ = build_and_update(cfg, do_update=False)
+    for name in ("estimator", "classifier"):
+        p_new = torch.cat([p.flatten() for p in getattr(fault.actor, name).parameters()])
+        p_old = torch.cat([p.flatten() for p in getattr(before.actor, name).parameters()])
+        p_ref = torch.cat([p.flatten() for p in getattr(ref.actor, name).parameters()])
+        assert not torch.equal(p_new, p_old), f"{name} was not trained"
+        assert torch.equal(p_ref, p_old), f"stock PPO must not train the {name}"
+    assert math.isfinite(loss["vel_est"]) and math.isfinite(loss["fault_cls"])
+    assert fault.actor.update_counter.item() == 1
+    with pytest.raises(ValueError, match="no matching auxiliary loss"):
+        build_and_update(small_train_cfg("moe", aux_loss_coefs={"vel_estimate": 1.0}), do_update=False)
+    # gated MoE: load-balance loss in the same step
+    _, gloss = build_and_update(small_train_cfg("gated"))
+    assert {"vel_est", "load_balance", "gate_entropy", "MoE/gate_mean_0"} <= set(gloss)
+
+
+def test_recorded_rollout_decisions_reproduce_log_probs() -> None:
+    cfg = small_train_cfg("moe", routing="scheduled", routing_schedule=[0, 2], velocity_input="scheduled",
+                          velocity_schedule=[0, 2])  # fmt: skip
+    cfg = copy.deepcopy(cfg)
+    cfg["multi_gpu"] = None
+    env = ToyFaultEnv(num_envs=32, seed=0)
+    obs = env.get_observations()
+    torch.manual_seed(0)
+    alg = FaultPPO.construct_algorithm(obs, env, cfg, "cpu")
+    alg.actor.step_schedule()  # p = 0.5 for classifier routing and estimator velocity
+    alg.train_mode()
+    with torch.inference_mode():
+        for _ in range(cfg["num_steps_per_env"]):
+            actions = alg.act(obs)
+            obs, rew, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rew, dones, extras)
+    st = alg.storage
+    flat = st.observations.flatten(0, 1)
+    used = flat["moe_expert_used"]
+    cls_expert = alg.actor.classifier_expert(flat)
+    label = flat["expert"]
+    assert (used != label).any() and (used == label).any()  # a mix of classifier and label routing
+    assert torch.all((used == label) | (used == cls_expert))
+    with torch.no_grad():
+        alg.actor(flat, stochastic_output=True)
+        lp = alg.actor.get_output_log_prob(st.actions.flatten(0, 1))
+        assert torch.allclose(lp, st.actions_log_prob.flatten(), atol=1e-4)
+        stripped = flat.exclude("moe_expert_used", "moe_vel_used")
+        alg.actor(stripped, stochastic_output=True)
+        lp_fresh = alg.actor.get_output_log_prob(st.actions.flatten(0, 1))
+        assert not torch.allclose(lp_fresh, st.actions_log_prob.flatten(), atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["moe_small", "mlp_small", "gated_moe_large"])
+def test_benchmark_ppo_update_small(name: str) -> None:
+    cfg = load_agent_cfg(name)
+    r = benchmark_ppo_update(cfg, num_envs=32, num_steps=4, repeats=1, warmup=0, critic_dim=50)
+    assert r["update_s"] > 0 and r["act_step_s"] > 0
+    assert all(math.isfinite(v) for k, v in r["loss"].items())
+    assert r["actor_params"] > 0 and r["num_envs"] == 32

@@ -1,0 +1,305 @@
+"""MoE actor / critic / gated MoE: rsl-rl contract, routing, gradient isolation, dispatch, masks."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from faultloco.modules import GatedMoEActor, MoEActor, MoECritic, MoEGaussianDistribution
+
+try:
+    from tests.toy_env import EXPERT_OUTPUT_JOINTS, make_toy_obs
+except ImportError:  # pytest rootdir-relative import
+    from toy_env import EXPERT_OUTPUT_JOINTS, make_toy_obs
+
+OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+
+
+def make_actor(obs: TensorDict, **kw) -> MoEActor:
+    cfg = dict(
+        num_experts=4,
+        encoder_hidden_dims=[32, 32],
+        expert_hidden_dims=[16],
+        expert_output_joints=EXPERT_OUTPUT_JOINTS,
+        estimator_cfg={"type": "mlp", "hidden_dims": [32]},
+        classifier_cfg={"type": "mlp", "hidden_dims": [32]},
+    )
+    cfg.update(kw)
+    return MoEActor(obs, OBS_GROUPS, "actor", 12, **cfg)
+
+
+def with_expert(obs: TensorDict, k: int) -> TensorDict:
+    obs = obs.clone()
+    obs["expert"] = torch.full_like(obs["expert"], k)
+    obs["fault_class"] = torch.full_like(obs["fault_class"], k)
+    return obs
+
+
+@pytest.fixture(scope="module")
+def obs() -> TensorDict:
+    return make_toy_obs(num_envs=64, seed=3)
+
+
+def test_contract_shapes_and_masks(obs: TensorDict) -> None:
+    torch.manual_seed(0)
+    actor = make_actor(obs)
+    assert actor.is_recurrent is False
+    assert actor.obs_dim == 216 and actor.estimator_dim == 240
+    a = actor(obs, stochastic_output=True)
+    assert a.shape == (64, 12)
+    assert actor.get_output_log_prob(a).shape == (64,)
+    assert actor.output_entropy.shape == (64,)
+    assert actor.output_std.shape == (64, 12) and actor.output_mean.shape == (64, 12)
+    params = actor.output_distribution_params
+    assert len(params) == 3 and all(p.shape == (64, 12) for p in params)
+    kl = actor.get_kl_divergence(params, params)
+    assert kl.shape == (64,) and torch.allclose(kl, torch.zeros(64))
+    assert actor.get_hidden_state() is None
+    actor.reset(torch.ones(64))
+    actor.detach_hidden_state()
+    # [T, B] leading dims (feed-forward actor behind a recurrent critic)
+    obs_tb = obs.reshape(8, 8)
+    assert actor(obs_tb).shape == (8, 8, 12)
+    assert actor(obs_tb, stochastic_output=True).shape == (8, 8, 12)
+    assert actor.get_output_log_prob(torch.zeros(8, 8, 12)).shape == (8, 8)
+
+    # inactive joints are exactly 0 in mean and samples; entropy/log-prob count active dims only
+    for k, joints in enumerate(EXPERT_OUTPUT_JOINTS):
+        ok = with_expert(obs, k)
+        inactive = [j for j in range(12) if j not in joints]
+        mean = actor(ok)
+        sample = actor(ok, stochastic_output=True)
+        assert torch.all(mean[:, inactive] == 0) and torch.all(sample[:, inactive] == 0)
+        assert torch.all(mean[:, joints] != 0)
+        assert torch.all(actor.output_std[:, inactive] == 0)
+        expected_entropy = len(joints) * (0.5 + 0.5 * math.log(2 * math.pi))  # std = 1
+        assert torch.allclose(actor.output_entropy, torch.full((64,), expected_entropy))
+        lp = actor.get_output_log_prob(actor.output_mean)
+        assert torch.allclose(lp, torch.full((64,), -len(joints) * 0.5 * math.log(2 * math.pi)))
+
+
+@pytest.mark.parametrize("dispatch", ["dense", "sparse"])
+def test_one_fault_batch_trains_only_its_expert(obs: TensorDict, dispatch: str) -> None:
+    torch.manual_seed(1)
+    actor = make_actor(obs, train_dispatch=dispatch)
+    critic = MoECritic(obs, OBS_GROUPS, "critic", 1, num_experts=4, encoder_hidden_dims=[32, 32],
+                       expert_hidden_dims=[16], train_dispatch=dispatch)  # fmt: skip
+    ok = with_expert(obs, 2)
+    actions = actor(ok, stochastic_output=True).detach()
+    actor(ok, stochastic_output=True)
+    loss = -actor.get_output_log_prob(actions + 0.1).mean() - actor.output_entropy.mean()
+    loss = loss + actor(ok).pow(2).mean() + critic(ok).pow(2).mean()
+    loss.backward()
+    for model in (actor, critic):
+        for k, head in enumerate(model.experts):
+            for name, p in head.named_parameters():
+                assert p.grad is not None, f"expert {k} {name}: grad is None (DDP buckets would misalign)"
+                if k == 2:
+                    assert p.grad.abs().sum() > 0, f"selected expert {k} {name} got no gradient"
+                else:
+                    assert torch.all(p.grad == 0), f"expert {k} {name} got a gradient from expert-2 samples"
+        assert any(p.grad.abs().sum() > 0 for p in model.encoder.parameters())
+    std_grad = actor.distribution.std_param.grad
+    assert std_grad[2].abs().sum() > 0
+    assert torch.all(std_grad[[0, 1, 3]] == 0)
+    # the inactive dims of expert 2 (RL leg: 2, 6, 10) get no std gradient either
+    assert torch.all(std_grad[2, [2, 6, 10]] == 0)
+    # aux nets are not trained by the policy loss (velocity from labels / estimator output is detached)
+    assert all(p.grad is None for p in actor.estimator.parameters())
+    assert all(p.grad is None for p in actor.classifier.parameters())
+
+
+def test_dense_sparse_and_inference_paths_agree(obs: TensorDict) -> None:
+    torch.manual_seed(2)
+    dense = make_actor(obs, train_dispatch="dense")
+    sparse = make_actor(obs, train_dispatch="sparse")
+    sparse.load_state_dict(dense.state_dict())
+    out_d, out_s = dense(obs), sparse(obs)
+    assert torch.allclose(out_d, out_s, atol=1e-6)
+    out_d.pow(2).sum().backward()
+    out_s.pow(2).sum().backward()
+    for (n, pd), (_, ps) in zip(dense.named_parameters(), sparse.named_parameters()):
+        if pd.grad is None:
+            assert ps.grad is None or torch.all(ps.grad == 0), n
+        else:
+            assert torch.allclose(pd.grad, ps.grad, atol=1e-6), n
+    # no-grad (rollout / inference): each expert runs on its own samples only
+    calls = []
+    hooks = [h.register_forward_hook(lambda m, i, o, k=k: calls.append((k, i[0].shape[0])))
+             for k, h in enumerate(dense.experts)]  # fmt: skip
+    with torch.no_grad():
+        out_n = dense(obs)
+    for h in hooks:
+        h.remove()
+    counts = torch.bincount(obs["expert"], minlength=4)
+    assert sorted(calls) == sorted((k, int(c)) for k, c in enumerate(counts) if c > 0)
+    assert torch.allclose(out_n, out_d.detach(), atol=1e-6)
+
+
+def test_classifier_routing_equals_label_routing_where_right(obs: TensorDict) -> None:
+    torch.manual_seed(3)
+    actor = make_actor(obs, routing="label")
+    with torch.no_grad():
+        pred_expert = actor.classifier_expert(obs)
+        a_label = actor(obs)
+        actor.routing = "classifier"
+        a_cls = actor(obs)
+    right = pred_expert == obs["expert"]
+    assert right.any() and (~right).any()  # untrained classifier: some right, some wrong
+    assert torch.equal(a_label[right], a_cls[right])
+    assert not torch.allclose(a_label[~right], a_cls[~right])
+    # eval mode routes by the classifier (eval_routing default) and feeds the estimated velocity
+    actor.routing = "label"
+    actor.eval()
+    with torch.no_grad():
+        a_eval = actor(obs)
+        est = actor.estimate_velocity(obs)
+        manual = obs.clone()
+        manual["policy"][:, 0:3] = est
+        manual["expert"] = pred_expert
+        actor.train()
+        a_manual = actor(manual)
+    assert torch.allclose(a_eval, a_manual, atol=1e-6)
+
+
+def test_velocity_slot(obs: TensorDict) -> None:
+    torch.manual_seed(4)
+    changed = obs.clone()
+    changed["policy"][:, 0:3] += 1.0
+    a_true = make_actor(obs, velocity_input="true")
+    a_est = make_actor(obs, velocity_input="estimator")
+    a_est.load_state_dict(a_true.state_dict())
+    with torch.no_grad():
+        assert not torch.allclose(a_true(obs), a_true(changed))
+        assert torch.equal(a_est(obs), a_est(changed))  # the true velocity slot is ignored
+        manual = obs.clone()
+        manual["policy"][:, 0:3] = a_est.estimate_velocity(obs)
+        assert torch.allclose(a_est(obs), a_true(manual), atol=1e-6)
+    with pytest.raises(ValueError, match="vel_obs_slice"):
+        make_actor(obs, vel_obs_slice=[210, 220])
+
+
+def test_scheduled_routing_counter(obs: TensorDict) -> None:
+    torch.manual_seed(5)
+    actor = make_actor(obs, routing="scheduled", routing_schedule=[2, 6], velocity_input="scheduled",
+                       velocity_schedule=[0, 4])  # fmt: skip
+    assert actor.schedule_probs() == {"classifier_routing": 0.0, "estimator_velocity": 0.0}
+    label_actor = make_actor(obs)
+    label_actor.load_state_dict(actor.state_dict())
+    with torch.no_grad():
+        assert torch.equal(actor(obs), label_actor(obs))  # p = 0: label routing, true velocity
+        rec = actor.last_decision_record()
+        assert torch.equal(rec["moe_expert_used"], obs["expert"])
+        for _ in range(4):
+            actor.step_schedule()
+        assert actor.schedule_probs() == {"classifier_routing": 0.5, "estimator_velocity": 1.0}
+        for _ in range(4):
+            actor.step_schedule()
+        actor(obs)
+        assert torch.equal(actor.last_decision_record()["moe_expert_used"], actor.classifier_expert(obs))
+    # the counter is a buffer: saved and restored exactly
+    sd = actor.state_dict()
+    assert int(sd["update_counter"]) == 8
+    fresh = make_actor(obs, routing="scheduled", routing_schedule=[2, 6])
+    fresh.load_state_dict(sd)
+    assert int(fresh.update_counter) == 8
+
+
+def test_recorded_decisions_are_reused(obs: TensorDict) -> None:
+    torch.manual_seed(6)
+    actor = make_actor(obs, routing="scheduled", routing_schedule=[0, 2])
+    actor.step_schedule()  # p = 0.5
+    with torch.no_grad():
+        actor(obs, stochastic_output=True)
+        rec = actor.last_decision_record()
+        forced = obs.clone()
+        forced["moe_expert_used"] = (rec["moe_expert_used"] + 1) % 4
+        a1 = actor(forced)
+        manual = obs.clone()
+        manual["expert"] = forced["moe_expert_used"]
+        label_actor = make_actor(obs)
+        label_actor.load_state_dict(actor.state_dict())
+        assert torch.equal(a1, label_actor(manual))
+
+
+def test_critic_routed_by_label(obs: TensorDict) -> None:
+    torch.manual_seed(7)
+    critic = MoECritic(obs, OBS_GROUPS, "critic", 1, num_experts=4, encoder_hidden_dims=[32, 32],
+                       expert_hidden_dims=[16])  # fmt: skip
+    v = critic(obs)
+    assert v.shape == (64, 1)
+    for k in range(4):
+        ok = with_expert(obs, k)
+        z = critic.get_latent(ok)
+        assert torch.allclose(critic(ok), critic.experts[k](z), atol=1e-6)
+
+
+def test_jit_export_and_errors(obs: TensorDict) -> None:
+    torch.manual_seed(8)
+    actor = make_actor(obs)
+    actor.eval()
+    jit = torch.jit.script(actor.as_jit())
+    with torch.no_grad():
+        assert torch.allclose(jit(obs["policy"], obs["estimator"]), actor(obs), atol=1e-6)
+    with pytest.raises(ValueError, match="num_experts"):
+        MoEActor(obs, OBS_GROUPS, "actor", 12)  # 'auto' without runner or expert_output_joints
+    with pytest.raises(ValueError, match="class_to_expert"):
+        make_actor(obs, num_fault_classes=6)
+    with pytest.raises(ValueError, match="classifier"):
+        make_actor(obs, classifier_cfg=None)  # eval_routing = classifier needs it
+    a = make_actor(obs, num_fault_classes=6, class_to_expert=[0, 1, 2, 3, 1, 2])
+    assert a.classifier.num_classes == 6
+
+
+def test_moe_distribution_kl_active_dims() -> None:
+    mask = torch.tensor([[1.0, 1.0, 1.0], [1.0, 0.0, 0.0]])
+    d = MoEGaussianDistribution(3, num_experts=2, init_std=0.5, active_mask=mask)
+    assert d.std_param.shape == (2, 3)
+    mean = torch.tensor([[0.1, 0.2, 0.3], [0.1, 0.0, 0.0]])
+    d.update(mean, torch.tensor([0, 1]))
+    old = tuple(p.clone() for p in d.params)
+    new_mean = mean + torch.tensor([[1.0, 1.0, 1.0], [1.0, 5.0, 5.0]])  # inactive dims of sample 1 moved
+    kl = d.kl_divergence(old, (new_mean, old[1], old[2]))
+    per_dim = 0.5 * (1.0 / 0.5) ** 2  # (dmu / sigma)^2 / 2
+    assert torch.allclose(kl, torch.tensor([3 * per_dim, 1 * per_dim]))
+
+
+def test_gated_moe_load_balance_and_topk(obs: TensorDict) -> None:
+    torch.manual_seed(9)
+    k = 4
+    uniform = torch.full((100, k), 1.0 / k)
+    assert GatedMoEActor.load_balance_loss(uniform).item() == pytest.approx(1.0)
+    collapsed = torch.zeros(100, k)
+    collapsed[:, 0] = 1.0
+    assert GatedMoEActor.load_balance_loss(collapsed).item() == pytest.approx(float(k))
+    for _ in range(20):
+        p = torch.softmax(3 * torch.randn(100, k), -1)
+        assert GatedMoEActor.load_balance_loss(p).item() >= 1.0 - 1e-6
+    assert GatedMoEActor.gate_entropy(uniform).item() == pytest.approx(math.log(k))
+    assert GatedMoEActor.gate_entropy(collapsed).item() == pytest.approx(0.0, abs=1e-6)
+
+    gated = GatedMoEActor(obs, OBS_GROUPS, "actor", 12, num_experts=k, encoder_hidden_dims=[32, 32],
+                          expert_hidden_dims=[16], top_k=2, estimator_cfg={"hidden_dims": [32]})  # fmt: skip
+    probs = gated.gate_probs(obs)
+    w = gated.mixture_weights(probs)
+    assert torch.allclose(w.sum(-1), torch.ones(64))
+    assert torch.all((w > 0).sum(-1) == 2)
+    a = gated(obs, stochastic_output=True)
+    assert a.shape == (64, 12) and gated.output_entropy.shape == (64,)
+    losses = gated.aux_losses(obs)
+    assert set(losses) == {"vel_est", "load_balance", "gate_entropy"}
+    losses["load_balance"].backward()
+    assert gated.gate[0].weight.grad.abs().sum() > 0  # the load-balance loss trains the gate
+    # zeroing the gate gives a uniform gate: the load-balance minimum
+    for p in gated.gate.parameters():
+        torch.nn.init.zeros_(p)
+    assert gated.aux_losses(obs)["load_balance"].item() == pytest.approx(1.0)
+    m = gated.aux_metrics(obs)
+    assert m["MoE/gate_mean_0"] == pytest.approx(0.25)
+    jit = torch.jit.script(gated.as_jit())
+    gated.eval()
+    with torch.no_grad():
+        assert torch.allclose(jit(obs["policy"], obs["estimator"]), gated(obs), atol=1e-6)

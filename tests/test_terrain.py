@@ -1,0 +1,188 @@
+"""Terrain generator, MuJoCo heightfield export and the torch height lookup (classic MuJoCo, CPU)."""
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from faultloco.envs.terrain import Terrain, TerrainCfg
+
+SMALL = {
+    "num_rows": 2,
+    "num_cols": 3,
+    "tile_size": 4.0,
+    "border_width": 1.0,
+    "seed": 7,
+    "sub_terrains": {
+        "pyramid_stairs": {"proportion": 1.0, "platform_width": 1.0, "border_width": 0.5,
+                           "step_height_range": [0.05, 0.10]},
+        "hf_pyramid_slope": {"proportion": 1.0, "platform_width": 1.0, "slope_range": [0.3, 0.4]},
+        "random_rough": {"proportion": 1.0},
+    },
+}
+
+
+@pytest.fixture(scope="module")
+def small():
+    return Terrain(SMALL)
+
+
+def test_deterministic_for_a_seed(small):
+    again = Terrain(SMALL)
+    assert np.array_equal(small.heights, again.heights)
+    assert np.array_equal(small.tile_origins, again.tile_origins)
+    other = Terrain({**SMALL, "seed": 8})
+    assert not np.array_equal(small.heights, other.heights)
+
+
+def test_default_layout():
+    t = Terrain(TerrainCfg())
+    assert (t.num_rows, t.num_cols) == (10, 20)
+    assert t.heights.shape == (20 * 80 + 160 + 1, 10 * 80 + 160 + 1) and t.heights.dtype == np.float32
+    counts = {n: t.type_names.count(n) for n in t.sub_terrain_names}
+    assert counts == {"flat": 4, "boxes": 4, "random_rough": 2, "hf_pyramid_slope": 2,
+                      "hf_pyramid_slope_inv": 2, "pyramid_stairs": 3, "pyramid_stairs_inv": 3}
+    assert t.type_names == sorted(t.type_names, key=t.sub_terrain_names.index)  # contiguous, in order
+    # row r draws its difficulty from [r/R, (r+1)/R)
+    assert np.all(t.difficulty >= t.row_difficulty[:, :1]) and np.all(t.difficulty < t.row_difficulty[:, 1:])
+    # stairs grow with the row: step height and the platform height at the spawn point
+    col = t.type_names.index("pyramid_stairs")
+    steps = [t.tile_params[r][col]["step_height"] for r in range(10)]
+    assert np.all(np.diff(steps) > 0) and 0.02 <= steps[0] < 0.03 and 0.09 <= steps[-1] <= 0.10
+    assert np.all(np.diff(t.tile_origins[:, col, 2]) > 0)
+    inv = t.type_names.index("pyramid_stairs_inv")
+    assert np.all(np.diff(t.tile_origins[:, inv, 2]) < 0) and t.tile_origins[0, inv, 2] < 0
+    slope = t.type_names.index("hf_pyramid_slope")
+    assert [t.tile_params[r][slope]["slope"] for r in (0, 9)] == [pytest.approx(0.2, abs=0.02),
+                                                               pytest.approx(0.4, abs=0.02)]
+    flat = t.type_names.index("flat")
+    assert np.all(t.tile_origins[:, flat, 2] == 0)
+    # tile centres, and the flat border
+    assert np.allclose(t.tile_origins[0, 0, :2], [-40 + 4, -80 + 4])
+    assert np.all(t.heights[:80, :] == 0) and np.all(t.heights[:, -80:] == 0)
+
+
+def test_cfg_rejects_unknown_keys():
+    with pytest.raises(ValueError, match="bogus"):
+        TerrainCfg.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match="step_hight_range"):
+        TerrainCfg.from_dict({"sub_terrains": {"pyramid_stairs": {"proportion": 1, "step_hight_range": [0, 1]}}})
+    with pytest.raises(ValueError, match="type"):
+        TerrainCfg.from_dict({"sub_terrains": {"mystery": {"proportion": 1}}})
+    with pytest.raises(ValueError, match="kind"):
+        TerrainCfg.from_dict({"kind": "mesh"})
+
+
+def test_height_at_vertices_exact(small):
+    t = small
+    iy, ix = np.meshgrid(np.arange(t.ny), np.arange(t.nx), indexing="ij")
+    xy = torch.from_numpy(np.stack([t.x0 + ix * t.h, t.y0 + iy * t.h], -1))  # float64
+    h = t.height_at(xy)
+    assert torch.equal(h.float(), torch.from_numpy(t.heights))
+    # float32 queries agree to float32 precision
+    assert torch.equal(t.height_at(xy.float()), torch.from_numpy(t.heights))
+    # outside the grid: clamped to the edge
+    far = torch.tensor([[1e3, 1e3], [-1e3, 0.0]], dtype=torch.float64)
+    assert torch.all(t.height_at(far) == 0)
+
+
+def test_heights_match_compiled_hfield(small):
+    spec = mujoco.MjSpec()
+    small.add_to_spec(spec)
+    m = spec.compile()
+    assert m.ngeom == 1 and m.nhfield == 1
+    data = np.asarray(m.hfield_data, dtype=np.float64).reshape(m.hfield_nrow[0], m.hfield_ncol[0])
+    world = data * m.hfield_size[0, 2] + m.geom_pos[0, 2]
+    assert np.allclose(world, small.heights, atol=1e-6)
+    assert small.heights.min() < 0 or small.heights.min() == pytest.approx(0)
+
+
+def _alt_diagonal(t, xy):
+    """Interpolation on the other diagonal, (x1,y0)-(x0,y1): what a wrong triangle choice would give."""
+    u = (xy[:, 0] - t.x0) / t.h
+    v = (xy[:, 1] - t.y0) / t.h
+    i, j = np.floor(u).astype(int), np.floor(v).astype(int)
+    fx, fy = u - i, v - j
+    H = t.heights.astype(np.float64)
+    h00, h10, h01, h11 = H[j, i], H[j, i + 1], H[j + 1, i], H[j + 1, i + 1]
+    low = h00 + fx * (h10 - h00) + fy * (h01 - h00)
+    up = h11 + (1 - fx) * (h01 - h11) + (1 - fy) * (h10 - h11)
+    return np.where(fx + fy <= 1, low, up)
+
+
+def _drop_spheres(t, points, radius=0.02, seconds=1.5):
+    """Drop one slide-jointed (non-rolling) sphere per xy point; return contact positions after settling."""
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 0.002
+    t.add_to_spec(spec)
+    for k, (x, y) in enumerate(points):
+        z0 = float(t.height_at(torch.tensor([x, y], dtype=torch.float64))) + 0.05
+        b = spec.worldbody.add_body(name=f"ball{k}", pos=[x, y, z0])
+        for a, axis in enumerate(np.eye(3)):
+            b.add_joint(name=f"ball{k}_{a}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=0.3)
+        b.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius], mass=0.05, condim=3, friction=[1.0, 0.005, 0.0001])
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    for _ in range(int(seconds / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    assert np.abs(d.qvel).max() < 2e-2, "spheres did not settle"
+    pos = np.array([d.contact[c].pos for c in range(d.ncon)])
+    assert d.ncon >= len(points)
+    return pos
+
+
+def _tile_centre(t, name, row=1):
+    col = t.type_names.index(name)
+    return t.tile_origins[row, col, :2].astype(np.float64)
+
+
+def _check_contacts(t, pos, tol=2e-3):
+    h = t.height_at(torch.from_numpy(pos[:, :2])).numpy()
+    err = np.abs(pos[:, 2] - h)
+    assert err.max() < tol, f"contact z vs height_at: max error {err.max():.4f} m"
+    return err
+
+
+def test_height_at_matches_mujoco_on_stairs_and_slope(small):
+    t = small
+    cs = _tile_centre(t, "pyramid_stairs")
+    half = 0.5 * t.tile_size - 0.5  # outer stair edge (stairs border 0.5 m)
+    # ramps of the outer step edge (x side), an inner edge (y side) and the stair corner region
+    pts = [cs + [half + 0.05, 0.1], cs + [0.2, half - 0.25], cs + [-half + 0.27, -half + 0.33]]
+    c_sl = _tile_centre(t, "hf_pyramid_slope")
+    pts += [c_sl + [1.0, 0.3], c_sl + [-0.3, -0.9], c_sl + [0.77, 0.73]]  # faces and the diagonal ridge
+    pos = _drop_spheres(t, pts)
+    _check_contacts(t, pos)
+    # the spheres really sit on raised ground
+    assert pos[:, 2].min() > 0.01
+
+
+def test_height_at_matches_mujoco_on_rough_and_triangle_orientation(small):
+    t = small
+    c = _tile_centre(t, "random_rough")
+    rng = np.random.default_rng(0)
+    pts = [c + rng.uniform(-1.5, 1.5, size=2) for _ in range(8)]
+    pos = _drop_spheres(t, pts)
+    _check_contacts(t, pos)
+    # the other diagonal would be clearly wrong for some of these contacts: the test discriminates
+    alt = np.abs(pos[:, 2] - _alt_diagonal(t, pos[:, :2]))
+    assert alt.max() > 4e-3
+
+
+def test_plane_kind():
+    t = Terrain({"kind": "plane", "num_rows": 2, "num_cols": 2, "tile_size": 4.0, "border_width": 1.0})
+    xy = torch.randn(5, 7, 2) * 10
+    assert torch.equal(t.height_at(xy), torch.zeros(5, 7))
+    assert np.all(t.tile_origins[..., 2] == 0) and t.type_names == ["plane", "plane"]
+    spec = mujoco.MjSpec()
+    geom = t.add_to_spec(spec)
+    m = spec.compile()
+    assert m.geom_type[0] == mujoco.mjtGeom.mjGEOM_PLANE and m.nhfield == 0
+    assert geom.friction[0] == pytest.approx(1.0)
+
+
+def test_to_device_and_batch_shape(small):
+    t = small.to("cpu")
+    xy = torch.zeros(4, 3, 2)
+    assert t.height_at(xy).shape == (4, 3)
+    assert t.tile_origins_t.shape == (2, 3, 3)
