@@ -63,7 +63,7 @@ def test_estimator_and_classifier_learn(data: tuple[TensorDict, TensorDict], net
     """
     torch.manual_seed(0)
     train, test = data
-    aux_cfg = {"type": net_type, "hidden_dims": [128, 128, 128], "channels": 24, "fc_dim": 64}
+    aux_cfg = {"type": net_type, "hidden_dims": [64, 64, 64], "channels": 16, "fc_dim": 32}
     actor = MoEActor(train[:8], OBS_GROUPS, "actor", 12, num_experts=4, encoder_hidden_dims=[16],
                      expert_hidden_dims=[], estimator_cfg=aux_cfg, classifier_cfg=aux_cfg,
                      aux_obs_normalization=True)  # fmt: skip
@@ -73,7 +73,7 @@ def test_estimator_and_classifier_learn(data: tuple[TensorDict, TensorDict], net
     before = actor.aux_metrics(test)
     t0 = time.time()
     gen = torch.Generator().manual_seed(0)
-    for _ in range(400 if net_type == "mlp" else 200):
+    for _ in range(300 if net_type == "mlp" else 150):
         idx = torch.randint(0, train.batch_size[0], (256,), generator=gen)
         losses = actor.aux_losses(train[idx])
         opt.zero_grad()

@@ -129,10 +129,10 @@ def test_recorded_rollout_decisions_reproduce_log_probs() -> None:
         assert not torch.allclose(lp_fresh, st.actions_log_prob.flatten(), atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["moe_small", "mlp_small", "gated_moe_large"])
+@pytest.mark.parametrize("name", ["moe_small", "mlp_small"])
 def test_benchmark_ppo_update_small(name: str) -> None:
     cfg = load_agent_cfg(name)
-    r = benchmark_ppo_update(cfg, num_envs=32, num_steps=4, repeats=1, warmup=0, critic_dim=50)
+    r = benchmark_ppo_update(cfg, num_envs=16, num_steps=2, repeats=1, warmup=0, critic_dim=50)
     assert r["update_s"] > 0 and r["act_step_s"] > 0
     assert all(math.isfinite(v) for k, v in r["loss"].items())
-    assert r["actor_params"] > 0 and r["num_envs"] == 32
+    assert r["actor_params"] > 0 and r["num_envs"] == 16

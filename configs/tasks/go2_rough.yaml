@@ -21,6 +21,15 @@ terrain:
   tile_size: 8.0
   border_width: 8.0
   horizontal_scale: 0.1
+  # reference.md §1 sub-terrains: columns by proportion, difficulty rising along the rows
+  sub_terrains:
+    flat: {type: flat, proportion: 0.2}
+    boxes: {type: random_grid, proportion: 0.2, grid_width: 0.45, grid_height_range: [0.02, 0.10], platform_width: 2.0}
+    random_rough: {type: random_uniform, proportion: 0.1, noise_range: [0.02, 0.06], noise_step: 0.02, border_width: 0.25}
+    hf_pyramid_slope: {type: pyramid_slope, proportion: 0.1, slope_range: [0.2, 0.4], platform_width: 2.0, border_width: 0.25}
+    hf_pyramid_slope_inv: {type: pyramid_slope, proportion: 0.1, slope_range: [0.2, 0.4], platform_width: 2.0, border_width: 0.25, inverted: true}
+    pyramid_stairs: {type: pyramid_stairs, proportion: 0.15, step_height_range: [0.02, 0.10], step_width: 0.30, platform_width: 3.0, border_width: 1.0}
+    pyramid_stairs_inv: {type: pyramid_stairs, proportion: 0.15, step_height_range: [0.02, 0.10], step_width: 0.30, platform_width: 3.0, border_width: 1.0, inverted: true}
 
 env:
   episode_length_s: 20.0

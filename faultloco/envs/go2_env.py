@@ -193,6 +193,19 @@ class FaultLocoEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs
 
+    def reset(self, env_ids: torch.Tensor | None = None) -> TensorDict:
+        """Reset the given envs (all if None) and return fresh observations; rsl-rl never calls this."""
+        mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        if env_ids is not None:
+            mask = torch.zeros_like(mask)
+            mask[torch.as_tensor(env_ids, device=self.device)] = True
+        self.extras = {"log": {}}
+        self._reset_envs(mask, None)
+        self.sim.refresh()
+        self._update_state(advance_timers=False)
+        self._obs = self.observations.compute(self.state)
+        return self._obs
+
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.extras = {"log": {}}
         self._apply_actions(actions.to(self.device))
@@ -393,10 +406,8 @@ class FaultLocoEnv(VecEnv):
         self.observations.reset(mask)
 
     def _sanitize(self, nonfinite: torch.Tensor) -> None:
-        """Zero the state of worlds that went non-finite so they cannot poison shared reductions."""
-        m = nonfinite.unsqueeze(-1)
-        self.sim.qpos.copy_(torch.where(m, self._qpos_home, self.sim.qpos))
-        self.sim.qvel.masked_fill_(m, 0.0)
+        """Put worlds that went non-finite back at the home pose so they cannot poison shared reductions."""
+        self.sim.sanitize_worlds(nonfinite, self._qpos_home.expand_as(self.sim.qpos))
 
     def _apply_pushes(self) -> None:
         due, delta = self.randomizer.push_due(self.episode_length, self.step_dt)

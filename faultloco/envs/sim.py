@@ -297,6 +297,16 @@ class Simulation:
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.applied_torque.masked_fill_(m, 0.0)
 
+    def sanitize_worlds(self, mask: torch.Tensor, qpos: torch.Tensor) -> None:
+        """Replace every per-world buffer that a non-finite step may have poisoned (state, sensors, forces)."""
+        m = mask.unsqueeze(-1)
+        self.qpos.copy_(torch.where(m, qpos, self.qpos))
+        for t in (self.qvel, self.qacc_warmstart, self.ctrl, self.sensordata, self.applied_torque,
+                  self.peak_contact_force):
+            t.masked_fill_(m, 0.0)
+        self.contact_force.masked_fill_(mask.view(-1, 1, 1), 0.0)
+        self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
+
     def nonfinite_worlds(self) -> torch.Tensor:
         """Bool [N]: worlds whose state is NaN/inf (they must be reset, never left to poison the batch)."""
         return ~(torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1))

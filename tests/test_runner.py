@@ -1,0 +1,162 @@
+"""Training through rsl-rl's stock OnPolicyRunner and through FaultLocoRunner: learning, metrics, env-filled
+sizes, atomic checkpoints with env state, clear errors for checkpoints of another architecture, shipped configs."""
+
+from __future__ import annotations
+
+import copy
+import glob
+import math
+import os
+
+import pytest
+import torch
+
+from rsl_rl.runners import OnPolicyRunner
+
+from faultloco.modules.bench import load_agent_cfg
+from faultloco.runners import FaultLocoRunner
+
+try:
+    from tests.toy_env import ToyFaultEnv, small_train_cfg
+except ImportError:
+    from toy_env import ToyFaultEnv, small_train_cfg
+
+AGENT_CONFIGS = ["moe_large", "moe_medium", "moe_small", "mlp_large", "mlp_medium", "mlp_small", "gated_moe_large"]
+
+
+def flat_params(module: torch.nn.Module) -> torch.Tensor:
+    return torch.cat([p.detach().flatten().clone() for p in module.parameters()])
+
+
+def capture_losses(runner: OnPolicyRunner) -> list[dict]:
+    losses: list[dict] = []
+    update = runner.alg.update
+
+    def wrapped() -> dict:
+        d = update()
+        losses.append(d)
+        return d
+
+    runner.alg.update = wrapped  # type: ignore[method-assign]
+    return losses
+
+
+def test_stock_runner_trains_moe(tmp_path) -> None:  # noqa: ANN001
+    torch.manual_seed(0)
+    env = ToyFaultEnv(num_envs=16, seed=0)
+    cfg = small_train_cfg("moe", num_experts=4)
+    runner = OnPolicyRunner(env, copy.deepcopy(cfg), log_dir=str(tmp_path), device="cpu")
+    actor = runner.alg.actor
+    before = {name: flat_params(getattr(actor, name)) for name in ("encoder", "experts", "estimator", "classifier")}
+    losses = capture_losses(runner)
+    runner.learn(num_learning_iterations=3)
+    assert len(losses) == 3
+    for d in losses:
+        assert all(math.isfinite(v) for v in d.values()), d
+    assert {"vel_est", "fault_cls", "MoE/expert_0_count"} <= set(losses[-1])
+    for name, p in before.items():
+        assert not torch.equal(p, flat_params(getattr(actor, name))), f"{name} did not change"
+    assert os.path.exists(tmp_path / "model_0.pt") and os.path.exists(tmp_path / "model_2.pt")
+    # the stock runner reloads the checkpoint and gives the inference policy
+    runner2 = OnPolicyRunner(ToyFaultEnv(num_envs=16, seed=1), copy.deepcopy(cfg), log_dir=None, device="cpu")
+    runner2.load(str(tmp_path / "model_2.pt"))
+    policy = runner2.get_inference_policy()
+    with torch.no_grad():
+        assert policy(env.get_observations()).shape == (16, 12)
+
+
+def make_fault_runner(cfg: dict, seed: int = 0, log_dir: str | None = None, num_envs: int = 16) -> FaultLocoRunner:
+    torch.manual_seed(seed)
+    return FaultLocoRunner(ToyFaultEnv(num_envs=num_envs, seed=seed), copy.deepcopy(cfg), log_dir=log_dir)
+
+
+def test_fault_runner_fills_sizes_and_logs_metrics(tmp_path) -> None:  # noqa: ANN001
+    cfg = small_train_cfg("moe", num_experts="auto", num_fault_classes="auto")
+    cfg["critic"]["num_experts"] = "auto"
+    runner = make_fault_runner(cfg, log_dir=str(tmp_path))
+    assert runner.alg.actor.num_experts == 4 and runner.alg.critic.num_experts == 4
+    assert runner.alg.actor.num_fault_classes == 4
+    assert cfg["actor"]["num_experts"] == "auto"  # the caller's dict is not mutated
+    runner.learn(num_learning_iterations=2)
+    metrics = runner.logger.last_metrics
+    assert {"Aux/fault_cls_acc", "Aux/vel_rmse", "MoE/expert_0_count", "MoE/expert_0_std"} <= set(metrics)
+    assert sum(metrics[f"MoE/expert_{k}_count"] for k in range(4)) == 16 * cfg["num_steps_per_env"]
+    # an MLPModel actor gets no num_experts key (it would be a TypeError)
+    mlp = make_fault_runner(small_train_cfg("mlp"))
+    assert "num_experts" not in mlp.cfg["actor"]
+
+
+def test_checkpoint_roundtrip_and_env_state(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    cfg = small_train_cfg("moe", routing="scheduled", routing_schedule=[0, 4])
+    runner = make_fault_runner(cfg, log_dir=str(tmp_path / "run"))
+    runner.learn(num_learning_iterations=2)
+    runner.env.fault_probs = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    runner.env.total_steps = 1234
+    path = str(tmp_path / "ckpt" / "model.pt")
+    runner.save(path, infos={"note": "x"})
+    assert [f for f in os.listdir(tmp_path / "ckpt") if f != "model.pt"] == []  # no temp file left
+
+    other = make_fault_runner(cfg, seed=5)
+    infos = other.load(path)
+    assert infos["note"] == "x" and infos["env_state"]["total_steps"] == 1234
+    assert torch.equal(other.env.fault_probs, runner.env.fault_probs) and other.env.total_steps == 1234
+    assert other.current_learning_iteration == runner.current_learning_iteration
+    assert int(other.alg.actor.update_counter) == int(runner.alg.actor.update_counter) == 2
+    obs = runner.env.get_observations()
+    p1, p2 = runner.get_inference_policy(), other.get_inference_policy()
+    with torch.no_grad():
+        assert torch.equal(p1(obs), p2(obs))
+    s1, s2 = runner.alg.optimizer.state_dict(), other.alg.optimizer.state_dict()
+    assert s1["param_groups"] == s2["param_groups"]
+    for k, st in s1["state"].items():
+        for name, v in st.items():
+            assert torch.equal(torch.as_tensor(v), torch.as_tensor(s2["state"][k][name])), (k, name)
+
+    # a failing write leaves the previous checkpoint intact and no temp file
+    def boom(*args, **kwargs) -> None:  # noqa: ANN002, ANN003
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", boom)
+    with pytest.raises(OSError, match="disk full"):
+        runner.save(path)
+    monkeypatch.undo()
+    assert os.listdir(tmp_path / "ckpt") == ["model.pt"]
+    assert torch.load(path, weights_only=False)["infos"]["note"] == "x"
+
+
+def test_wrong_architecture_gives_clear_error(tmp_path) -> None:  # noqa: ANN001
+    small = small_train_cfg("moe")
+    large = copy.deepcopy(small)
+    large["actor"]["encoder_hidden_dims"] = [64, 64]
+    large["actor"]["expert_hidden_dims"] = [64]
+    path = str(tmp_path / "small.pt")
+    make_fault_runner(small).save(path)
+    runner = make_fault_runner(large)
+    with pytest.raises(ValueError, match=r"actor.*\n.*shape mismatches: encoder\.0\.weight: checkpoint \(32, 216\) "
+                                         r"vs model \(64, 216\)"):  # fmt: skip
+        runner.load(path)
+    # a checkpoint of a different model type names the missing / unexpected keys
+    mlp_path = str(tmp_path / "mlp.pt")
+    make_fault_runner(small_train_cfg("mlp")).save(mlp_path)
+    with pytest.raises(ValueError, match="missing in checkpoint: .*encoder"):
+        runner.load(mlp_path)
+
+
+@pytest.mark.parametrize("name", AGENT_CONFIGS)
+def test_shipped_agent_configs_train(name: str) -> None:
+    cfg = load_agent_cfg(name)
+    assert cfg["num_steps_per_env"] == 24 and cfg["save_interval"] == 50
+    alg = cfg["algorithm"]
+    assert alg["class_name"] == "faultloco.runners:FaultPPO"
+    assert (alg["learning_rate"], alg["schedule"], alg["desired_kl"], alg["clip_param"], alg["entropy_coef"]) == (
+        1e-3, "adaptive", 0.01, 0.2, 0.005)  # fmt: skip
+    assert (alg["value_loss_coef"], alg["gamma"], alg["lam"], alg["num_learning_epochs"], alg["num_mini_batches"],
+            alg["max_grad_norm"]) == (1.0, 0.99, 0.95, 5, 4, 1.0)  # fmt: skip
+    runner = make_fault_runner(cfg, num_envs=8)
+    critic = runner.alg.critic
+    hidden = [m.out_features for m in critic.modules() if isinstance(m, torch.nn.Linear)]
+    assert hidden[:3] == [128, 128, 128]  # critic [128, 128, 128] (MLP, or MoE encoder + expert)
+    losses = capture_losses(runner)
+    runner.learn(num_learning_iterations=1)
+    assert all(math.isfinite(v) for v in losses[0].values())
+    assert not glob.glob("model_*.pt")
