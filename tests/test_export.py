@@ -42,17 +42,21 @@ def test_onnx_graph_is_conditional_and_matches_torch(exported) -> None:  # noqa:
     top_ops = [n.op_type for n in model.graph.node]
     assert "If" in top_ops and count_if_nodes(path) == actor.num_experts - 1  # nested If chain
     # no expert weights outside the conditional branches: the top level holds no Gemm/MatMul of expert size
-    assert [i.name for i in model.graph.input] == ["policy_obs", "estimator_obs"]
+    assert [i.name for i in model.graph.input] == ["policy_obs", "estimator_obs", "expert_override"]
     assert [o.name for o in model.graph.output] == ["actions", "base_lin_vel", "fault_logits", "expert"]
 
     inputs = find_inputs_per_expert(actor.as_onnx())
     assert sorted(inputs) == [0, 1, 2, 3]
-    diffs = verify_onnx(actor, path, list(inputs.values()))
+    diffs = verify_onnx(actor, path, [(pol, est, -1) for pol, est in inputs.values()])
     assert max(diffs) <= 1e-5, diffs
+    forced = verify_onnx(actor, path, [(pol, est, 3 - k) for k, (pol, est) in inputs.items()])
+    assert max(forced) <= 1e-5, forced
 
     sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    none = np.array([-1], dtype=np.int64)
     for k, (pol, est) in inputs.items():
-        actions, vel, logits, expert = sess.run(None, {"policy_obs": pol.numpy(), "estimator_obs": est.numpy()})
+        feed = {"policy_obs": pol.numpy(), "estimator_obs": est.numpy(), "expert_override": none}
+        actions, vel, logits, expert = sess.run(None, feed)
         assert actions.shape == (1, 12) and vel.shape == (1, 3) and logits.shape == (1, 4)
         assert expert.dtype == np.int64 and expert.shape == (1,) and int(expert[0]) == k
         inactive = [j for j in range(12) if j not in actor.experts[k].joints.tolist()]
@@ -61,8 +65,8 @@ def test_onnx_graph_is_conditional_and_matches_torch(exported) -> None:  # noqa:
     pol, est = inputs[1]
     pol2 = pol.clone()
     pol2[0, 0:3] += 5.0
-    a1 = sess.run(["actions"], {"policy_obs": pol.numpy(), "estimator_obs": est.numpy()})[0]
-    a2 = sess.run(["actions"], {"policy_obs": pol2.numpy(), "estimator_obs": est.numpy()})[0]
+    a1 = sess.run(["actions"], {"policy_obs": pol.numpy(), "estimator_obs": est.numpy(), "expert_override": none})[0]
+    a2 = sess.run(["actions"], {"policy_obs": pol2.numpy(), "estimator_obs": est.numpy(), "expert_override": none})[0]
     assert np.array_equal(a1, a2)
     lat = onnx_latency(path, num_runs=50, warmup=5)
     assert 0 < lat["median_us"] < 1e5

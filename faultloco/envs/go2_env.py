@@ -413,6 +413,20 @@ class FaultLocoEnv(VecEnv):
         due, delta = self.randomizer.push_due(self.episode_length, self.step_dt)
         self.sim.qvel[:, 0:6] += torch.where(due.unsqueeze(-1), delta, torch.zeros_like(delta))
 
+    # ------------------------------------------------------------------ fault tables for models and evaluation
+    @property
+    def fault_class_names(self) -> list[str]:
+        return list(self.faults.class_names)
+
+    @property
+    def fault_class_experts(self) -> list[int]:
+        return self.faults.class_experts.tolist()
+
+    @property
+    def fault_class_failed_joints(self) -> list[list[int]]:
+        """Per fault class, the type-major joints it disables."""
+        return [torch.nonzero(m).flatten().tolist() for m in self.faults.class_masks.cpu()]
+
     # ------------------------------------------------------------------ state for exact resume
     def get_state(self) -> dict:
         return {

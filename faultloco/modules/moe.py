@@ -724,7 +724,12 @@ class _ExportMoEBase(nn.Module):
 
 
 class _OnnxMoEActor(_ExportMoEBase):
-    """ONNX deployment graph for batch 1. The active expert runs inside nested ``If`` nodes (``torch.cond``)."""
+    """ONNX deployment graph for batch 1. The active expert runs inside nested ``If`` nodes (``torch.cond``).
+
+    Input ``expert_override`` [1] int64: ``-1`` lets the fault classifier route (deployment default); ``k >= 0``
+    forces expert ``k`` (a fault known from the robot's own health monitoring, or checking every branch).
+    With ``eval_routing: label`` the override is the routing and must be >= 0.
+    """
 
     is_recurrent: bool = False
 
@@ -745,26 +750,23 @@ class _OnnxMoEActor(_ExportMoEBase):
             return self._branch(k)(z)
         return torch.cond(e == k, self._branch(k), lambda zz: self._select(k + 1, e, zz), (z,))
 
-    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor, *expert_in: torch.Tensor):  # noqa: ANN201
+    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor, expert_override: torch.Tensor):  # noqa: ANN201
         vel, logits = self._aux(policy_obs, estimator_obs)
+        override = expert_override.reshape(1).long()
         if self.route_by_label:
-            expert = expert_in[0].reshape(1).long()
+            expert = override
         else:
-            expert = self.class_to_expert[torch.argmax(logits, dim=-1)]
+            expert = torch.where(override >= 0, override, self.class_to_expert[torch.argmax(logits, dim=-1)])
         z = self._latent(policy_obs, vel)
         actions = self._select(0, expert[0], z)
         return actions, vel, logits, expert
 
     def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
-        dummy = (torch.zeros(1, self.policy_dim), torch.zeros(1, self.estimator_dim))
-        if self.route_by_label:
-            dummy = (*dummy, torch.zeros(1, dtype=torch.long))
-        return dummy
+        return (torch.zeros(1, self.policy_dim), torch.zeros(1, self.estimator_dim), torch.full((1,), -1))
 
     @property
     def input_names(self) -> list[str]:
-        names = ["policy_obs", "estimator_obs"]
-        return [*names, "expert_in"] if self.route_by_label else names
+        return ["policy_obs", "estimator_obs", "expert_override"]
 
     @property
     def output_names(self) -> list[str]:

@@ -61,15 +61,20 @@ def export_policy_onnx(policy: nn.Module, path: str, verbose: bool = False, chec
             dynamo=True,
             verbose=verbose,
         )
-    if check and _is_moe(policy) and "expert_in" not in onnx_model.input_names:
+    if check and _is_moe(policy):
         is_gated = hasattr(policy, "gate")
         if not is_gated and policy.num_experts > 1 and count_if_nodes(path) < policy.num_experts - 1:
             raise RuntimeError(f"{path}: expected >= {policy.num_experts - 1} If nodes (conditional experts)")
-        inputs = find_inputs_per_expert(onnx_model)
-        missing = [k for k in range(policy.num_experts) if k not in inputs]
-        if missing and not is_gated:
-            raise RuntimeError(f"could not find inputs that route to experts {missing} for the ONNX check")
-        diffs = verify_onnx(policy, path, list(inputs.values()))
+        gen = torch.Generator().manual_seed(0)
+        p, e = onnx_model.policy_dim, onnx_model.estimator_dim
+        inputs = [(torch.randn(1, p, generator=gen), torch.randn(1, e, generator=gen)) for _ in range(4)]
+        if not is_gated:
+            # every branch, forced through expert_override, plus classifier-routed inputs (override -1)
+            forced = [(torch.randn(1, p, generator=gen), torch.randn(1, e, generator=gen), k)
+                      for k in range(policy.num_experts)]
+            routed = [] if onnx_model.route_by_label else [(pol, est, -1) for pol, est in inputs]
+            inputs = forced + routed
+        diffs = verify_onnx(policy, path, inputs)
         if max(diffs) > 1e-5:
             raise RuntimeError(f"ONNX output differs from PyTorch by {max(diffs):.3g} (> 1e-5)")
     return path
@@ -137,16 +142,30 @@ def verify_onnx(
     pol_group = policy.obs_groups[0] if groups is None else groups[0]
     est_group = getattr(policy, "estimator_group", "estimator") if groups is None else groups[1]
     diffs = []
+    feeds = {i.name for i in sess.get_inputs()}
+    eval_routing = getattr(policy, "eval_routing", None)
     try:
-        for pol, est in inputs:
-            outs = dict(zip(names, sess.run(None, {"policy_obs": pol.numpy(), "estimator_obs": est.numpy()})))
+        for item in inputs:
+            pol, est = item[0], item[1]
+            override = int(item[2]) if len(item) > 2 else -1
+            feed = {"policy_obs": pol.numpy(), "estimator_obs": est.numpy()}
+            if "expert_override" in feeds:
+                feed["expert_override"] = np.array([override], dtype=np.int64)
+            outs = dict(zip(names, sess.run(None, feed)))
             obs = TensorDict({pol_group: pol, est_group: est}, batch_size=[1])
-            ref = {"actions": policy(obs)}
+            if override >= 0:  # reference: the same policy routed by the label
+                obs[getattr(policy, "expert_group", "expert")] = torch.tensor([override])
+                policy.eval_routing = "label"
+            try:
+                ref = {"actions": policy(obs)}
+            finally:
+                if eval_routing is not None:
+                    policy.eval_routing = eval_routing
             if getattr(policy, "estimator", None) is not None:
                 ref["base_lin_vel"] = policy.estimate_velocity(obs)
             if getattr(policy, "classifier", None) is not None and "fault_logits" in names:
                 ref["fault_logits"] = policy.fault_logits(obs)
-                ref["expert"] = policy.classifier_expert(obs).float()
+                ref["expert"] = (torch.tensor([override]) if override >= 0 else policy.classifier_expert(obs)).float()
             d = 0.0
             for key, val in ref.items():
                 d = max(d, float(np.abs(outs[key].astype(np.float64) - val.double().numpy()).max()))

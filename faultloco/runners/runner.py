@@ -42,6 +42,11 @@ def fill_model_cfg_from_env(model_cfg: dict, env: VecEnv) -> dict:
                 raise ValueError(f"{cls.__name__}: {key}='auto' but the env has no attribute '{key}'")
             continue
         cfg[key] = int(value)
+    # the expert of every fault class comes from the env's fault catalogue unless the config pins it
+    experts = getattr(env, "fault_class_experts", None)
+    if experts is not None and ("class_to_expert" in params or "class_to_expert" in cfg):
+        if cfg.get("class_to_expert") in (None, "auto"):
+            cfg["class_to_expert"] = list(experts)
     return cfg
 
 
@@ -87,6 +92,31 @@ class FaultLogger(Logger):
                 print("\n".join(f"{key + ':':>{pad}} {value:.4f}" for key, value in metrics.items()))
 
 
+def check_expert_outputs_cover_faults(actor_cfg: dict, env: VecEnv) -> None:
+    """Every fault class's healthy joints must be driven by its expert (reduced-output experts, reference §7.1).
+
+    An expert with 9 outputs made for "FL down" cannot drive FL when a fault set routes "FR down" to it: that
+    would silently leave a healthy joint without actions. Needs the env's ``fault_class_*`` tables.
+    """
+    joints = actor_cfg.get("expert_output_joints")
+    names = getattr(env, "fault_class_names", None)
+    if not joints or names is None:
+        return
+    experts, failed = env.fault_class_experts, env.fault_class_failed_joints
+    for name, expert, broken in zip(names, experts, failed):
+        if expert >= len(joints):
+            raise ValueError(
+                f"fault class {name!r} routes to expert {expert} but expert_output_joints lists {len(joints)} experts"
+            )
+        uncovered = sorted(set(range(12)) - set(broken) - set(joints[expert]))
+        if uncovered:
+            raise ValueError(
+                f"expert {expert} drives joints {sorted(joints[expert])} but fault class {name!r} has healthy joints "
+                f"{uncovered} it would leave without actions; set actor.expert_output_joints=null (every expert "
+                f"drives all 12 joints) or give this class its own expert"
+            )
+
+
 class FaultLocoRunner(OnPolicyRunner):
     """OnPolicyRunner + env-filled MoE sizes, MoE/aux metrics, atomic checkpoints, env state, ONNX deployment."""
 
@@ -94,6 +124,7 @@ class FaultLocoRunner(OnPolicyRunner):
         train_cfg = copy.deepcopy(train_cfg)
         for side in ("actor", "critic"):
             train_cfg[side] = fill_model_cfg_from_env(train_cfg[side], env)
+        check_expert_outputs_cover_faults(train_cfg["actor"], env)
         super().__init__(env, train_cfg, log_dir, device)
         self.logger = FaultLogger(
             log_dir=log_dir,
