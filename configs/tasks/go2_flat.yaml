@@ -5,7 +5,7 @@ terrain:
   kind: plane
 
 sim:
-  njmax: 120
+  njmax: 160
 
 curriculum:
   mode: fixed                # levels mean nothing on a plane

@@ -5,8 +5,8 @@ inherit: [faults.yaml, commands.yaml, observations.yaml, rewards.yaml, terminati
 sim:
   physics_dt: 0.005          # reference.md §1: 200 Hz physics
   decimation: 4              # 50 Hz policy
-  nconmax: 32                # contacts per world (pool = nconmax x worlds)
-  njmax: 160                 # constraint rows per world (pyramidal cone: 4 rows per condim-3 contact)
+  nconmax: 48                # contacts per world (pool = nconmax x worlds)
+  njmax: 256                 # constraint rows per world (pyramidal cone: 4 rows per condim-3 contact + 12 joint-friction rows)
   solver_iterations: 10
   ls_iterations: 20
   cone: pyramidal
@@ -36,6 +36,7 @@ env:
   init_height: 0.35          # base spawn height above the terrain (m); the robot settles to ~0.30
   spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
   overflow_check_interval: 100
+  cuda_graph: true           # CUDA: capture the whole env step in one graph after two eager steps
   seed: 42
 
 robot:

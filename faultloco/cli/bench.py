@@ -36,7 +36,8 @@ def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, ov
 
     dev = torch.device(device)
     if dev.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(dev)
+        torch.cuda.init()
+        torch.cuda.reset_peak_memory_stats(dev.index or 0)
     t0 = time.perf_counter()
     env = make_env(task, num_envs, device, **dict(o.split("=", 1) for o in overrides))
     build_s = time.perf_counter() - t0

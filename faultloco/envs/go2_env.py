@@ -37,7 +37,7 @@ from faultloco.envs.state import StepState
 from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
 
-ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range"}
+ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph"}
 ROBOT_KEYS = {"kp", "kd"}
 ACTION_KEYS = {"clip", "ema_alpha", "scale"}
 TOP_KEYS = {
@@ -79,6 +79,9 @@ class FaultLocoEnv(VecEnv):
         self._build_managers(cfg)
         self._allocate_buffers()
         self.common_step_counter = 0
+        self._use_env_graph = self.device.type == "cuda" and bool(env_cfg.get("cuda_graph", True))
+        self._graph = None
+        self._eager_steps = 0
         self._reset_all()
 
     # ------------------------------------------------------------------ construction
@@ -175,6 +178,7 @@ class FaultLocoEnv(VecEnv):
         self.ext_torque_b = torch.zeros(n, 3, device=dev)
         self.feet = FootTimers(n, 4, dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
+        self._gravity_w = torch.tensor([0.0, 0.0, -1.0], device=dev).expand(n, 3)
         self.extras: dict = {"log": {}}
         ix = self.index
         self._qpos_home = torch.tensor(self.mjm.qpos0, dtype=torch.float32, device=dev)
@@ -199,6 +203,7 @@ class FaultLocoEnv(VecEnv):
         if env_ids is not None:
             mask = torch.zeros_like(mask)
             mask[torch.as_tensor(env_ids, device=self.device)] = True
+        self._graph, self._eager_steps = None, 0  # eager code rebinds buffers the captured graph holds
         self.extras = {"log": {}}
         self._reset_envs(mask, None)
         self.sim.refresh()
@@ -207,15 +212,37 @@ class FaultLocoEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """One policy step for every env; done envs are reset and their obs are post-reset obs.
+
+        On CUDA the whole step (actuator, physics, state, rewards, resets, observations) is captured once into
+        one CUDA graph after two eager warm-up steps and replayed from then on; outputs are then static buffers
+        (rsl-rl copies them into its storage), except ``extras["log"]``, which is copied for the logger.
+        """
+        if self._graph is not None:
+            self._actions_in.copy_(actions)
+            self._graph.replay()
+            obs, rewards, dones, extras = self._graph_out
+            extras = {"time_outs": extras["time_outs"].clone(), "log": {k: v.clone() for k, v in extras["log"].items()}}
+        else:
+            obs, rewards, dones, extras = self._step_body(actions.to(self.device))
+            self._eager_steps += 1
+            if self._use_env_graph and self._eager_steps >= 2:
+                self._capture_step()
+        self.common_step_counter += 1
+        if self.overflow_check_interval > 0 and self.common_step_counter % self.overflow_check_interval == 0:
+            self.sim.check_overflow()
+        return obs, rewards, dones, extras
+
+    def _step_body(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """The step as pure device work (no host sync, no Python state that must change per step)."""
         self.extras = {"log": {}}
-        self._apply_actions(actions.to(self.device))
+        self._apply_actions(actions)
         self._apply_external_wrench()
         self.sim.step()
         nonfinite = self.sim.nonfinite_worlds()
         self._sanitize(nonfinite)
         self.sim.refresh()
         self.episode_length += 1
-        self.common_step_counter += 1
         self._update_state(advance_timers=True)
         self.faults.step(self.episode_length, self.state.joint_pos)
         self._write_actuator_gains()
@@ -236,9 +263,31 @@ class FaultLocoEnv(VecEnv):
         self._update_state(advance_timers=False)
         self._obs = self.observations.compute(self.state)
         self.extras["time_outs"] = time_outs & ~terminated
-        if self.overflow_check_interval > 0 and self.common_step_counter % self.overflow_check_interval == 0:
-            self.sim.check_overflow()
         return self._obs, rewards, dones.long(), self.extras
+
+    def _capture_step(self) -> None:
+        """Record ``_step_body`` (torch ops and MuJoCo-Warp kernels) into one CUDA graph; nothing runs yet."""
+        import warp as wp
+
+        self._actions_in = torch.zeros(self.num_envs, self.num_actions, device=self.device)
+        graph = torch.cuda.CUDAGraph()
+        graph.register_generator_state(self.generator)
+        stream = torch.cuda.Stream(self.device)
+        stream.wait_stream(torch.cuda.current_stream(self.device))
+        wp_stream = wp.stream_from_torch(stream)
+        self.sim.external_capture = True
+        try:
+            with torch.cuda.graph(graph, stream=stream, capture_error_mode="thread_local"):
+                wp.capture_begin(stream=wp_stream, external=True)
+                try:
+                    with wp.ScopedStream(wp_stream):
+                        out = self._step_body(self._actions_in)
+                finally:
+                    self._wp_graph = wp.capture_end(stream=wp_stream)
+        finally:
+            self.sim.external_capture = False
+        torch.cuda.current_stream(self.device).wait_stream(stream)
+        self._graph, self._graph_out = graph, out
 
     # ------------------------------------------------------------------ actions and actuators
     def _apply_actions(self, raw: torch.Tensor) -> None:
@@ -303,8 +352,7 @@ class FaultLocoEnv(VecEnv):
         s.base_quat_w = quat
         s.base_lin_vel_b = quat_rotate_inverse(quat, qvel[:, 0:3])
         s.base_ang_vel_b = qvel[:, 3:6]
-        gravity = torch.tensor([0.0, 0.0, -1.0], device=self.device).expand_as(s.base_lin_vel_b)
-        s.projected_gravity_b = quat_rotate_inverse(quat, gravity)
+        s.projected_gravity_b = quat_rotate_inverse(quat, self._gravity_w)
         s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
         s.joint_pos = qpos[:, self._i_qpos]
         joint_vel = qvel[:, self._i_qvel]

@@ -194,7 +194,7 @@ class DomainRandomizer:
                 continue
             for key, value in self._sample_term(name).items():
                 m = mask.view(-1, *([1] * (value.dim() - 1)))
-                self.draws[key] = torch.where(m, value, self.draws[key])
+                self.draws[key].copy_(torch.where(m, value, self.draws[key]))
 
     # ---------------------------------------------------------------- public
     def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -205,10 +205,10 @@ class DomainRandomizer:
             bias = float(self.cfg["action_noise"]["bias_std"]) * torch.randn(
                 self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
             )
-            self.action_bias = torch.where(mask[:, None], bias, self.action_bias)
+            self.action_bias.copy_(torch.where(mask[:, None], bias, self.action_bias))
         if self._on("push"):
             first = self._uniform((self.num_envs,), self.cfg["push"]["interval_s"])
-            self.next_push_s = torch.where(mask, first, self.next_push_s)
+            self.next_push_s.copy_(torch.where(mask, first, self.next_push_s))
         return self.values()
 
     def values(self) -> dict[str, torch.Tensor]:
@@ -249,7 +249,7 @@ class DomainRandomizer:
         due = t >= self.next_push_s
         n = self.num_envs
         delta = torch.cat([self._uniform((n, 3), p["lin_vel"]), self._uniform((n, 3), p["ang_vel"])], dim=1)
-        self.next_push_s = torch.where(due, t + self._uniform((self.num_envs,), p["interval_s"]), self.next_push_s)
+        self.next_push_s.copy_(torch.where(due, t + self._uniform((self.num_envs,), p["interval_s"]), self.next_push_s))
         return due, torch.where(due[:, None], delta, zeros)
 
     def action_noise(self, actions: torch.Tensor) -> torch.Tensor:
@@ -271,9 +271,9 @@ class DomainRandomizer:
         """Restore get_state() output."""
         for key, value in state.items():
             value = value.to(self.device).clone()
-            if key.startswith("draw/"):
-                self.draws[key[5:]] = value
+            if key.startswith("draw/") and key[5:] in self.draws:
+                self.draws[key[5:]].copy_(value)  # in place: a captured CUDA graph holds these buffers
             elif key in ("action_bias", "next_push_s"):
-                setattr(self, key, value)
+                getattr(self, key).copy_(value)
             else:
                 raise ValueError(f"unknown randomizer state key {key!r}")

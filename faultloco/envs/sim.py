@@ -111,6 +111,10 @@ class Simulation:
             self.model = mjw.put_model(mjm, batch_sizes=batch)
             self.model.opt.iterations = cfg.solver_iterations
             self.model.opt.ls_iterations = cfg.ls_iterations
+            fatal = 0
+            for bit in _FATAL_OVERFLOW.values():
+                fatal |= bit
+            self.model.opt.warn_overflow = fatal  # solver-iteration caps are routine; do not print them
             mjd = mujoco.MjData(mjm)
             if mjm.nkey > 0:
                 mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
@@ -124,6 +128,7 @@ class Simulation:
         self._step_graph = None
         self._refresh_graph = None
         self._bare_graph = None
+        self.external_capture = False  # True while an outer CUDA graph (the env's) records our launches
         self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
 
     # ------------------------------------------------------------------ setup
@@ -246,6 +251,9 @@ class Simulation:
 
     def step(self) -> None:
         """Advance every world by one policy step (``decimation`` physics steps)."""
+        if self.external_capture:
+            self._launch_step()
+            return
         with wp.ScopedDevice(self.wp_device):
             if self.use_graph:
                 if self._step_graph is None:
@@ -273,6 +281,9 @@ class Simulation:
 
     def refresh(self) -> None:
         """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets)."""
+        if self.external_capture:
+            self._launch_refresh()
+            return
         with wp.ScopedDevice(self.wp_device):
             if self.use_graph:
                 if self._refresh_graph is None:
