@@ -62,6 +62,8 @@ class FaultLocoEnv(VecEnv):
         self.cfg = cfg
         self.num_envs = num_envs
         self.device = torch.device(device)
+        if self.device.type == "cuda" and self.device.index is None:
+            self.device = torch.device("cuda", torch.cuda.current_device())
         env_cfg = dict(cfg.get("env", {}))
         check_keys(env_cfg, ENV_KEYS, "task config section 'env'")
         self.num_actions = 12
@@ -214,17 +216,22 @@ class FaultLocoEnv(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """One policy step for every env; done envs are reset and their obs are post-reset obs.
 
-        On CUDA the whole step (actuator, physics, state, rewards, resets, observations) is captured once into
-        one CUDA graph after two eager warm-up steps and replayed from then on; outputs are then static buffers
-        (rsl-rl copies them into its storage), except ``extras["log"]``, which is copied for the logger.
+        On CUDA, after two eager warm-up steps, the torch work before and after the physics is captured into two
+        CUDA graphs and replayed around MuJoCo-Warp's own physics graph (which keeps its conditional solver loop).
+        Outputs are then static buffers (rsl-rl copies them into its storage), except ``extras``, copied for the
+        logger.
         """
         if self._graph is not None:
             self._actions_in.copy_(actions)
-            self._graph.replay()
+            self._graph[0].replay()
+            self.sim.step()
+            self._graph[1].replay()
             obs, rewards, dones, extras = self._graph_out
             extras = {"time_outs": extras["time_outs"].clone(), "log": {k: v.clone() for k, v in extras["log"].items()}}
         else:
-            obs, rewards, dones, extras = self._step_body(actions.to(self.device))
+            self._pre_physics(actions.to(self.device))
+            self.sim.step()
+            obs, rewards, dones, extras = self._post_physics()
             self._eager_steps += 1
             if self._use_env_graph and self._eager_steps >= 2:
                 self._capture_step()
@@ -233,12 +240,13 @@ class FaultLocoEnv(VecEnv):
             self.sim.check_overflow()
         return obs, rewards, dones, extras
 
-    def _step_body(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """The step as pure device work (no host sync, no Python state that must change per step)."""
-        self.extras = {"log": {}}
+    def _pre_physics(self, actions: torch.Tensor) -> None:
         self._apply_actions(actions)
         self._apply_external_wrench()
-        self.sim.step()
+
+    def _post_physics(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Everything after the physics as pure device work (no host sync, no per-step Python state)."""
+        self.extras = {"log": {}}
         nonfinite = self.sim.nonfinite_worlds()
         self._sanitize(nonfinite)
         self.sim.refresh()
@@ -265,29 +273,36 @@ class FaultLocoEnv(VecEnv):
         self.extras["time_outs"] = time_outs & ~terminated
         return self._obs, rewards, dones.long(), self.extras
 
-    def _capture_step(self) -> None:
-        """Record ``_step_body`` (torch ops and MuJoCo-Warp kernels) into one CUDA graph; nothing runs yet."""
+    def _capture(self, fn):
+        """Record ``fn`` (torch ops and any MuJoCo-Warp kernels it launches) into a CUDA graph; nothing runs."""
         import warp as wp
 
-        self._actions_in = torch.zeros(self.num_envs, self.num_actions, device=self.device)
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(self.generator)
+        wp.synchronize_device(self.sim.wp_device)  # nothing of Warp's own stream may be pending
+        torch.cuda.synchronize(self.device)
         stream = torch.cuda.Stream(self.device)
-        stream.wait_stream(torch.cuda.current_stream(self.device))
         wp_stream = wp.stream_from_torch(stream)
         self.sim.external_capture = True
         try:
             with torch.cuda.graph(graph, stream=stream, capture_error_mode="thread_local"):
                 wp.capture_begin(stream=wp_stream, external=True)
                 try:
-                    with wp.ScopedStream(wp_stream):
-                        out = self._step_body(self._actions_in)
+                    with wp.ScopedStream(wp_stream, sync_enter=False, sync_exit=False):
+                        out = fn()
                 finally:
-                    self._wp_graph = wp.capture_end(stream=wp_stream)
+                    wp_graph = wp.capture_end(stream=wp_stream)
         finally:
             self.sim.external_capture = False
-        torch.cuda.current_stream(self.device).wait_stream(stream)
-        self._graph, self._graph_out = graph, out
+        self._wp_graphs.append(wp_graph)  # keeps Warp's temporaries of the graph alive
+        return graph, out
+
+    def _capture_step(self) -> None:
+        self._actions_in = torch.zeros(self.num_envs, self.num_actions, device=self.device)
+        self._wp_graphs = []
+        pre, _ = self._capture(lambda: self._pre_physics(self._actions_in))
+        post, out = self._capture(self._post_physics)
+        self._graph, self._graph_out = (pre, post), out
 
     # ------------------------------------------------------------------ actions and actuators
     def _apply_actions(self, raw: torch.Tensor) -> None:
