@@ -90,15 +90,33 @@ def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, ov
     return result
 
 
-def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int) -> dict:
+def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int, dims: dict) -> dict:
+    """FaultPPO.update() on a filled rollout of synthetic observations of the env's real widths."""
     from faultloco.config import load_named
     from faultloco.modules.bench import benchmark_ppo_update
 
     cfg = load_named("agent", agent)
-    cfg["num_steps_per_env"] = steps
-    out = benchmark_ppo_update(cfg, num_envs=num_envs, num_steps=steps, device=device, repeats=repeats)
-    out.update({"agent": agent, "num_envs": num_envs, "steps": steps})
+    out = benchmark_ppo_update(cfg, num_envs=num_envs, num_steps=steps, device=device, repeats=repeats, **dims)
+    out.pop("loss", None)
+    out.update({"agent": agent, "update_ms": 1e3 * out["update_s"], "act_step_ms": 1e3 * out["act_step_s"]})
     return out
+
+
+def bench_latency(agent: str, task: str, runs: int) -> dict:
+    """Single-sample CPU latency (onnxruntime, 1 thread) of the agent's exported deployment graph (untrained)."""
+    import tempfile
+
+    from faultloco.config import load_named
+    from faultloco.envs import make_env
+    from faultloco.runners import FaultLocoRunner, model_report, onnx_latency
+
+    env = make_env(task, 2, "cpu")
+    runner = FaultLocoRunner(env, load_named("agent", agent), log_dir=None, device="cpu")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = runner.export_policy_to_onnx(tmp, "policy.onnx")
+        lat = onnx_latency(path, num_runs=runs)
+    report = model_report(runner.alg.get_policy())
+    return {"agent": agent, "latency_median_us": lat["median_us"], "latency_p90_us": lat["p90_us"], "report": report}
 
 
 def _print_table(rows: list[dict], keys: list[str]) -> None:
@@ -123,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ppo", action="store_true", help="time FaultPPO.update() instead of the env")
     p.add_argument("--agent", nargs="+", default=["moe_large"])
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--latency", action="store_true", help="single-sample CPU latency of the exported ONNX policy")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     p.add_argument("overrides", nargs="*", help="task config overrides key.sub=value")
     args = p.parse_args(argv)
@@ -130,11 +149,18 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--num-envs must be positive")
 
     rows = []
-    if args.ppo:
+    if args.latency:
+        rows = [bench_latency(agent, args.task, 2000) for agent in args.agent]
+        keys = ["agent", "latency_median_us", "latency_p90_us"]
+    elif args.ppo:
+        from faultloco.envs import make_task_cfg
+
+        rough = make_task_cfg(args.task).get("observations", {}).get("height_scan", {}).get("enabled", False)
+        dims = {"policy_dim": 385, "critic_dim": 455} if rough else {"policy_dim": 216, "critic_dim": 286}
         for agent in args.agent:
             for n in args.num_envs:
-                rows.append(bench_ppo(agent, n, args.steps, args.device, args.repeats))
-        keys = [k for k in ("agent", "num_envs", "steps", "update_ms_median", "update_ms_min") if any(k in r for r in rows)]
+                rows.append(bench_ppo(agent, n, args.steps, args.device, args.repeats, dims))
+        keys = ["agent", "num_envs", "num_steps", "update_ms", "act_step_ms", "actor_params"]
     else:
         for n in args.num_envs:
             rows.append(bench_env(args.task, n, args.steps, args.device, args.warmup, args.overrides))
