@@ -1,0 +1,61 @@
+"""End-to-end training throughput (collection + PPO update) with FaultLocoRunner on one GPU.
+
+    python benchmarks/train_throughput.py --task go2_rough --agent moe_large --num-envs 16384 --iterations 4
+
+Prints and writes per-iteration collection and learning times; steps/s = num_envs x num_steps_per_env / time.
+The first iteration includes kernel loading and CUDA-graph capture and is reported separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from faultloco.config import load_named
+from faultloco.envs import make_env
+from faultloco.runners import FaultLocoRunner
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--task", default="go2_rough")
+    p.add_argument("--agent", default="moe_large")
+    p.add_argument("--num-envs", type=int, default=16384)
+    p.add_argument("--iterations", type=int, default=4)
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--out", default=None)
+    p.add_argument("agent_overrides", nargs="*", help="agent config overrides key.sub=value")
+    args = p.parse_args()
+    from faultloco.config import apply_overrides
+
+    env = make_env(args.task, args.num_envs, args.device)
+    cfg = apply_overrides(load_named("agent", args.agent), args.agent_overrides, source=args.agent)
+    cfg["check_for_nan"] = False  # one host sync per obs group per step otherwise
+    runner = FaultLocoRunner(env, cfg, log_dir=None, device=args.device)
+    rows = []
+    for it in range(args.iterations):
+        torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        runner.learn(1, init_at_random_ep_len=(it == 0))
+        torch.cuda.synchronize()
+        dt = time.perf_counter() - t0
+        rows.append({"iteration": it, "seconds": dt, "steps_per_s": args.num_envs * cfg["num_steps_per_env"] / dt})
+        print(rows[-1], flush=True)
+    steady = rows[1:] or rows
+    result = {
+        "task": args.task, "agent": args.agent, "num_envs": args.num_envs,
+        "device": torch.cuda.get_device_name(), "iterations": rows,
+        "steady_steps_per_s": sum(r["steps_per_s"] for r in steady) / len(steady),
+        "peak_memory_gb": torch.cuda.max_memory_allocated() / 1e9,
+    }
+    print(json.dumps({k: v for k, v in result.items() if k != "iterations"}))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
