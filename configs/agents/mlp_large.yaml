@@ -2,7 +2,7 @@
 # the fault one-hot is an extra input of actor and critic.
 num_steps_per_env: 24
 save_interval: 50
-check_for_nan: true
+check_for_nan: false       # the env resets non-finite worlds itself; rsl-rl's check syncs the host per group per step
 logger: tensorboard
 obs_groups:
   actor: [policy, fault_onehot]

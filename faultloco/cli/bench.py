@@ -90,12 +90,13 @@ def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, ov
     return result
 
 
-def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int, dims: dict) -> dict:
+def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int, dims: dict,
+              overrides: list[str]) -> dict:
     """FaultPPO.update() on a filled rollout of synthetic observations of the env's real widths."""
-    from faultloco.config import load_named
+    from faultloco.config import apply_overrides, load_named
     from faultloco.modules.bench import benchmark_ppo_update
 
-    cfg = load_named("agent", agent)
+    cfg = apply_overrides(load_named("agent", agent), overrides, source=f"agent {agent!r}")
     out = benchmark_ppo_update(cfg, num_envs=num_envs, num_steps=steps, device=device, repeats=repeats, **dims)
     out.pop("loss", None)
     out.update({"agent": agent, "update_ms": 1e3 * out["update_s"], "act_step_ms": 1e3 * out["act_step_s"]})
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--latency", action="store_true", help="single-sample CPU latency of the exported ONNX policy")
     p.add_argument("--out", default=None, help="write the results as JSON here")
-    p.add_argument("overrides", nargs="*", help="task config overrides key.sub=value")
+    p.add_argument("overrides", nargs="*", help="config overrides key.sub=value (task; the agent with --ppo)")
     args = p.parse_args(argv)
     if any(n <= 0 for n in args.num_envs):
         p.error("--num-envs must be positive")
@@ -159,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         dims = {"policy_dim": 385, "critic_dim": 455} if rough else {"policy_dim": 216, "critic_dim": 286}
         for agent in args.agent:
             for n in args.num_envs:
-                rows.append(bench_ppo(agent, n, args.steps, args.device, args.repeats, dims))
+                rows.append(bench_ppo(agent, n, args.steps, args.device, args.repeats, dims, args.overrides))
         keys = ["agent", "num_envs", "num_steps", "update_ms", "act_step_ms", "actor_params"]
     else:
         for n in args.num_envs:

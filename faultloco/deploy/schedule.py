@@ -39,6 +39,11 @@ class _Piecewise:
     def at(self, t: float):
         return self.values[self.index_at(t)]
 
+    @property
+    def events(self) -> list:
+        """[(start time, value)] in time order."""
+        return list(zip(self.times, self.values))
+
 
 class FaultSchedule(_Piecewise):
     """Times (s) at which the active fault pattern (canonical catalogue name) changes."""
@@ -52,10 +57,6 @@ class FaultSchedule(_Piecewise):
     def mask_at(self, t: float) -> np.ndarray:
         """Failed joints at time t, bool [12] type-major."""
         return np.array(get_pattern(self.at(t)).mask, dtype=bool)
-
-    @property
-    def events(self) -> list[tuple[float, str]]:
-        return list(zip(self.times, self.values))
 
 
 class CommandSchedule(_Piecewise):

@@ -307,6 +307,8 @@ class Simulation:
         self.ctrl.masked_fill_(m, 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.applied_torque.masked_fill_(m, 0.0)
+        # sensors are computed inside mjw.step: a reset world reads 0 (free fall) until its next physics step
+        self.sensordata.masked_fill_(m, 0.0)
 
     def sanitize_worlds(self, mask: torch.Tensor, qpos: torch.Tensor) -> None:
         """Replace every per-world buffer that a non-finite step may have poisoned (state, sensors, forces)."""

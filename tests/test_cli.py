@@ -1,0 +1,253 @@
+"""faultloco-train / -play / -export end to end on CPU (go2_flat, 8 envs, 8 steps per iteration)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from faultloco.cli import export as export_cli
+from faultloco.cli import play as play_cli
+from faultloco.cli import train as train_cli
+from faultloco.cli.common import list_checkpoints
+
+FAST = ["agent.num_steps_per_env=8", "agent.algorithm.num_mini_batches=2"]
+EPOCHS, MINI_BATCHES = 5, 2  # agent.algorithm.num_learning_epochs (config), num_mini_batches (FAST)
+
+
+def _train(log_dir: Path, agent: str, *extra: str) -> Path:
+    argv = ["--task", "go2_flat", "--agent", agent, "--num-envs", "8", "--device", "cpu", "--max-iterations", "2",
+            "--log-dir", str(log_dir), "--seed", "3", *extra, *FAST]
+    assert train_cli.main(argv) == 0
+    (run,) = [p for p in (log_dir / "go2_flat").iterdir() if p.name.endswith(agent) or f"_{agent}_" in p.name]
+    return run
+
+
+def _snapshot(root: Path) -> dict[str, tuple[int, float]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def _adam_steps(ckpt: dict) -> set[int]:
+    return {int(s["step"]) for s in ckpt["optimizer_state_dict"]["state"].values()}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("logs")
+    return {"root": root, "moe": _train(root, "moe_small"), "mlp": _train(root, "mlp_small", "--run-name", "base")}
+
+
+def test_train_writes_a_run_directory(runs):
+    run = runs["moe"]
+    assert run.parent.name == "go2_flat" and run.name.endswith("_moe_small")
+    assert runs["mlp"].name.endswith("_mlp_small_base")
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["seed"] == 3 and meta["task"] == "go2_flat" and meta["agent"] == "moe_small"
+    assert "torch" in meta["versions"] and "--max-iterations" in meta["command"]
+    task = yaml.safe_load((run / "resolved_task.yaml").read_text())
+    agent = yaml.safe_load((run / "resolved_agent.yaml").read_text())
+    assert task["env"]["seed"] == 3 and agent["num_steps_per_env"] == 8
+    assert sorted(list_checkpoints(run)) == [0, 1]
+    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    assert ckpt["iter"] == 1 and "env_state" in ckpt["infos"]
+    assert any(p.name.startswith("events.out.tfevents") for p in run.iterdir())
+
+
+def test_resume_continues_iterations_and_optimizer(runs, capsys):
+    run = runs["mlp"]
+    before = torch.load(run / "model_1.pt", weights_only=False)
+    assert train_cli.main(["--resume", str(run), "--max-iterations", "3", "--device", "cpu"]) == 0
+    after = torch.load(run / "model_2.pt", weights_only=False)
+    assert after["iter"] == 2  # one more iteration, numbered as in a single run
+    # Adam's step count continues from the checkpoint (a fresh optimizer would restart at EPOCHS * MINI_BATCHES)
+    assert _adam_steps(after) == {s + EPOCHS * MINI_BATCHES for s in _adam_steps(before)}
+    meta = json.loads((run / "run.json").read_text())
+    assert len(meta["sessions"]) == 2 and meta["sessions"][1]["resumed_from"] == "model_1.pt"
+    assert meta["sessions"][1]["start_iteration"] == 2
+    out = capsys.readouterr().out
+    assert "[faultloco] it 2/2" in out and "steps/s" in out and "LH+RH" in out
+
+
+def test_resume_restores_optimizer_state_exactly(runs):
+    plan = train_cli._plan(train_cli.build_parser().parse_args(
+        ["--resume", str(runs["moe"]), "--device", "cpu", "--max-iterations", "4"]))
+    _, _, runner = train_cli._build_runner(plan)
+    ckpt = torch.load(runs["moe"] / "model_1.pt", weights_only=False)
+    own = runner.alg.optimizer.state_dict()["state"]
+    for key, state in ckpt["optimizer_state_dict"]["state"].items():
+        assert torch.equal(own[key]["exp_avg"], state["exp_avg"]) and int(own[key]["step"]) == int(state["step"])
+    assert runner.current_learning_iteration == 2
+
+
+def test_max_minutes_stops_after_one_iteration_and_saves(tmp_path, capsys):
+    run = _train(tmp_path, "mlp_small", "--max-minutes", "0.0001", "--max-iterations", "50")
+    assert sorted(list_checkpoints(run)) == [0]  # stopped after iteration 0, checkpoint written
+    assert "--resume" in capsys.readouterr().out
+    assert json.loads((run / "run.json").read_text())["max_iterations"] == 50
+
+
+def test_play_writes_metrics_csv_and_violin(runs):
+    run = runs["moe"]
+    argv = ["--run", str(run), "--num-envs", "8", "--steps", "30", "--device", "cpu", "--name", "e1",
+            "--faults", "no_fail", "LF", "LH", "LH+RH", "--onset", "random", "task.faults.onset.min_s=0.1",
+            "task.faults.onset.max_s=0.3"]
+    assert play_cli.main(argv) == 0
+    out = run / "eval" / "e1"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert list(metrics["modes"]) == ["no_fail", "LF", "LH", "LH+RH"]
+    for mode, m in metrics["modes"].items():
+        assert m["num_envs"] == 2 and 0.0 <= m["survival_rate"] <= 1.0
+        assert 0.0 <= m["classification_accuracy"] <= 1.0 and m["vel_rms_xy"] >= 0
+        assert "detection" in m
+    assert metrics["modes"]["LF"]["detection"]["onsets"] >= 1  # onset in 5..15 steps of a 30-step window
+    rows = list(csv.DictReader((out / "per_env.csv").open()))
+    assert len(rows) == 8 and [r["mode"] for r in rows[:4]] == ["no_fail", "LF", "LH", "LH+RH"]
+    assert {"total_reward", "mean_step_reward", "survived", "cls_acc"} <= set(rows[0])
+    assert (out / "violin.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_play_compare_two_runs(runs):
+    argv = ["--run", str(runs["moe"]), "--compare", str(runs["mlp"]), "--num-envs", "4", "--steps", "10",
+            "--device", "cpu", "--name", "cmp", "--eval-noise", "off"]
+    assert play_cli.main(argv) == 0
+    out = runs["moe"] / "eval" / "cmp"
+    cmp = json.loads((out / "compare.json").read_text())
+    assert [r["agent"] for r in cmp["runs"]] == ["moe_small", "mlp_small"]
+    assert all(set(r["modes"]) == {"no_fail", "LF", "LH", "LH+RH"} for r in cmp["runs"])
+    assert (out / "compare_violin.png").stat().st_size > 0
+    assert (out / "per_env_mlp_small.csv").is_file() and not (runs["mlp"] / "eval" / "cmp").exists()
+
+
+def test_export_onnx_with_metadata(runs, tmp_path):
+    import onnx
+    import onnxruntime as ort
+    import numpy as np
+
+    out = tmp_path / "moe.onnx"
+    assert export_cli.main(["--run", str(runs["moe"]), "--out", str(out)]) == 0
+    model = onnx.load(str(out))
+    meta = {p.key: json.loads(p.value) for p in model.metadata_props}
+    assert meta["joint_names"][:2] == ["FL_hip_joint", "FR_hip_joint"] and len(meta["default_joint_pos"]) == 12
+    assert meta["fault_class_names"] == ["no_fail", "LF", "LH", "LH+RH"] and meta["class_to_expert"] == [0, 1, 2, 3]
+    assert meta["decimation"] == 4 and meta["vel_obs_slice"] == [0, 3]
+    assert meta["obs_layout"]["policy"][0] == ["base_lin_vel", 0, 3]
+    assert json.loads(out.with_suffix(".json").read_text()) == meta
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    feed = {"policy_obs": np.zeros((1, 216), np.float32), "estimator_obs": np.zeros((1, 240), np.float32),
+            "expert_override": np.array([-1], np.int64)}
+    actions = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, feed)))["actions"]
+    assert actions.shape == (1, 12) and np.isfinite(actions).all()
+
+
+def test_export_mlp_agent(runs):
+    import onnxruntime as ort
+
+    assert export_cli.main(["--run", str(runs["mlp"]), "--checkpoint", "1"]) == 0
+    out = runs["mlp"] / "exported" / "policy_1.onnx"
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert sess.get_inputs()[0].shape[-1] == 216 + 4  # policy + fault_onehot
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["actor"] == "MLPModel" and meta["actor_obs_groups"] == ["policy", "fault_onehot"]
+
+
+BASE = ["--task", "go2_flat", "--agent", "mlp_small", "--num-envs", "8", "--device", "cpu", "--max-iterations", "1"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--task", "go2_moon"] + BASE[2:], "unknown task 'go2_moon'; valid tasks: go2_flat, go2_rough"),
+    (BASE[:2] + ["--agent", "moe_huge"] + BASE[4:], "unknown agent 'moe_huge'; valid agents:"),
+    (BASE + ["agent.algorithm.learning_rat=1"], "unknown key 'algorithm.learning_rat'"),
+    (BASE + ["task.faults.set=[LF, XX]"], "unknown fault pattern 'XX'"),
+    (BASE + ["sim.njmax=3"], "must start with 'task.' or 'agent.'"),
+    (BASE[:4] + ["--num-envs", "0"] + BASE[6:], "--num-envs must be a positive integer"),
+])
+def test_train_bad_inputs_change_nothing(tmp_path, capsys, argv, message):
+    (tmp_path / "keep").mkdir()
+    before = _snapshot(tmp_path)
+    assert train_cli.main(argv + ["--log-dir", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+    assert _snapshot(tmp_path) == before
+
+
+def test_resume_bad_inputs_change_nothing(runs, tmp_path, capsys):
+    root = runs["root"]
+    before = _snapshot(root)
+    cases = [
+        (["--resume", str(tmp_path)], "is not a faultloco run directory"),
+        (["--resume", str(runs["moe"]), "--checkpoint", "7"], "no checkpoint model_7.pt; available: [0, 1]"),
+        (["--resume", str(runs["moe"]), "--agent", "mlp_small"], "was trained with agent 'moe_small'"),
+    ]
+    for argv, message in cases:
+        assert train_cli.main(argv + ["--device", "cpu", "--max-iterations", "5"]) == 2
+        assert message in capsys.readouterr().err
+    # a foreign checkpoint: the MLP run's weights in the MoE run's directory
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    for name in ("run.json", "resolved_task.yaml", "resolved_agent.yaml"):
+        (foreign / name).write_bytes((runs["moe"] / name).read_bytes())
+    (foreign / "model_1.pt").write_bytes((runs["mlp"] / "model_1.pt").read_bytes())
+    snap = _snapshot(foreign)
+    assert train_cli.main(["--resume", str(foreign), "--device", "cpu", "--max-iterations", "5"]) == 2
+    assert "does not fit this agent config" in capsys.readouterr().err
+    assert _snapshot(foreign) == snap
+    assert _snapshot(root) == before
+
+
+def test_play_and_export_bad_inputs_change_nothing(runs, tmp_path, capsys):
+    root = runs["root"]
+    before = _snapshot(root)
+    cases = [
+        (play_cli.main, ["--run", str(runs["moe"]), "--faults", "LF", "XY", "--device", "cpu"], "unknown fault pattern 'XY'"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--faults", "RF", "--num-envs", "2", "--steps", "2",
+                         "--device", "cpu"], "not in the policy's fault set"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--num-envs", "-1", "--device", "cpu"], "--num-envs must be"),
+        (play_cli.main, ["--run", str(tmp_path), "--device", "cpu"], "is not a faultloco run directory"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--checkpoint", "9", "--device", "cpu"], "no checkpoint model_9.pt"),
+        (export_cli.main, ["--run", str(runs["moe"]), "--checkpoint", "9"], "no checkpoint model_9.pt"),
+        (export_cli.main, ["--run", str(tmp_path)], "is not a faultloco run directory"),
+    ]
+    for fn, argv, message in cases:
+        assert fn(argv) == 2
+        assert message in capsys.readouterr().err
+    assert _snapshot(root) == before
+
+
+def test_play_backend_mujoco_dispatches(monkeypatch, capsys):
+    import sys
+    import types
+
+    seen = {}
+    fake = types.ModuleType("faultloco.deploy.sim2sim")
+    fake.main = lambda argv: seen.setdefault("argv", argv) and 0
+    monkeypatch.setitem(sys.modules, "faultloco.deploy.sim2sim", fake)
+    import faultloco.deploy as deploy
+
+    monkeypatch.setattr(deploy, "sim2sim", fake, raising=False)
+    assert play_cli.main(["--backend", "mujoco", "--onnx", "p.onnx", "--steps", "5"]) == 0
+    assert seen["argv"] == ["--onnx", "p.onnx", "--steps", "5"]
+
+
+@pytest.mark.skipif(os.environ.get("FAULTLOCO_SKIP_VIDEO") == "1", reason="FAULTLOCO_SKIP_VIDEO=1")
+def test_play_video(runs):
+    """In a subprocess: MuJoCo picks its GL backend (MUJOCO_GL, set to egl by --video) at its first import."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("imageio")
+    argv = ["--run", str(runs["moe"]), "--num-envs", "4", "--steps", "5", "--device", "cpu", "--name", "vid",
+            "--video", "--video-envs", "1"]
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = f"from faultloco.cli.play import main; raise SystemExit(main({argv!r}))"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    clip = runs["moe"] / "eval" / "vid" / "robot_1.mp4"
+    assert clip.stat().st_size > 0
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(clip)
+    assert len(frames) == 6 and frames[0].shape == (360, 480, 3) and frames[0].mean() > 5  # not a black image
