@@ -251,3 +251,20 @@ def test_play_video(runs):
 
     frames = imageio.mimread(clip)
     assert len(frames) == 6 and frames[0].shape == (360, 480, 3) and frames[0].mean() > 5  # not a black image
+
+
+def test_multi_gpu_rank_settings(monkeypatch):
+    """torchrun's environment picks each rank's device; a conflicting --device is a clear error."""
+    from faultloco.cli import train as train_cli
+    from faultloco.cli.common import CLIError
+
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert train_cli.distributed_rank() == (1, 0, 0)
+    assert train_cli._rank_device("cpu") == "cpu"
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("LOCAL_RANK", "1")
+    assert train_cli.distributed_rank() == (2, 1, 1)
+    assert train_cli._rank_device(None) == "cuda:1"
+    with pytest.raises(CLIError, match="cuda:1"):
+        train_cli._rank_device("cuda:0")

@@ -73,6 +73,18 @@ class ProgressHook:
         mean_reward = statistics.mean(logger.rewbuffer) if len(logger.rewbuffer) else None
         line = progress_line(it, self.last_iteration, steps / max(dt, 1e-9), eta, mean_reward, per_class)
         self.lines.append(line)
-        self.printer(line)
-        if self.deadline is not None and now >= self.deadline and it < self.last_iteration:
+        if getattr(logger, "disable_logs", False) is False:
+            self.printer(line)
+        if self.deadline is not None and self._agreed(now >= self.deadline) and it < self.last_iteration:
             raise TimeBudgetReached(it)
+
+    def _agreed(self, stop: bool) -> bool:
+        """Multi-GPU: every rank must stop after the same iteration, so rank 0's clock decides for all."""
+        import torch
+        import torch.distributed as dist
+
+        if not (dist.is_available() and dist.is_initialized()):
+            return stop
+        flag = torch.tensor([1 if stop else 0], device=self.runner.device)
+        dist.broadcast(flag, src=0)
+        return bool(flag.item())

@@ -3,6 +3,13 @@
     faultloco-train --task go2_rough --agent moe_large --num-envs 4096 --max-iterations 3000 --max-minutes 120
     faultloco-train --resume logs/go2_rough/2026-01-01_12-00-00_moe_large --max-minutes 120
 
+Multi-GPU (one env per GPU, rsl-rl's torch.distributed support)::
+
+    torchrun --nproc-per-node 2 -m faultloco.cli.train --task go2_rough --agent moe_large --num-envs 8192
+
+Each rank builds its own env on ``cuda:<LOCAL_RANK>`` with seed ``seed + RANK``; rank 0 alone writes the run
+directory, logs and checkpoints; ``--num-envs`` is per GPU.
+
 ``--max-iterations`` is the run's total iteration count (iterations 0 .. K-1), so the same command resumes a run
 until it is complete. Everything (names, overrides, checkpoint, env) is validated and the env is built before the
 run directory is created or touched.
@@ -86,10 +93,28 @@ def _logger_cfg(kind: str | None, project: str, agent_cfg: dict):
     return {"class_name": "WandbLogWriter", "project_name": project}
 
 
+def distributed_rank() -> tuple[int, int, int]:
+    """(world size, global rank, local rank) from torchrun's environment; (1, 0, 0) when not distributed."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _rank_device(device: str | None) -> str | None:
+    """rsl-rl requires each rank's device to be cuda:<LOCAL_RANK>."""
+    world, _, local = distributed_rank()
+    if world == 1:
+        return device
+    wanted = f"cuda:{local}"
+    if device not in (None, wanted):
+        raise CLIError(f"multi-GPU run: rank {local} must use --device {wanted} (got {device}); leave --device out")
+    return wanted
+
+
 def _plan(args: argparse.Namespace) -> dict:
     """Validate every input and resolve configs; nothing is built or written."""
     task_ovr, agent_ovr = split_overrides(args.overrides)
     check_num_envs(args.num_envs)
+    args.device = _rank_device(args.device)
     if args.max_iterations is not None and args.max_iterations <= 0:
         raise CLIError(f"--max-iterations must be positive, got {args.max_iterations}")
     if args.max_minutes is not None and args.max_minutes <= 0:
@@ -134,7 +159,10 @@ def _plan(args: argparse.Namespace) -> dict:
             max_iterations=args.max_iterations or DEFAULT_MAX_ITERATIONS, start_iteration=0,
         )
         plan["run_dir"] = new_run_dir(args.log_dir, args.task, args.agent, args.run_name)
-    plan["task_cfg"].setdefault("env", {})["seed"] = plan["seed"]
+    world, rank, _ = distributed_rank()
+    plan["rank"], plan["world_size"] = rank, world
+    # rsl-rl logs and saves on rank 0 only; other ranks neither create nor touch the run dir (see train())
+    plan["task_cfg"].setdefault("env", {})["seed"] = plan["seed"] + rank
     agent_cfg = plan["agent_cfg"]
     agent_cfg["logger"] = _logger_cfg(args.logger, args.wandb_project, agent_cfg)
     agent_cfg["seed"] = plan["seed"]
@@ -150,12 +178,12 @@ def _build_runner(plan: dict):
     from faultloco.cli.episode_stats import EpisodeReturnsByClass
     from faultloco.runners import FaultLocoRunner
 
-    _seed_everything(plan["seed"])
+    _seed_everything(plan["seed"] + plan.get("rank", 0))
     env = build_env(plan["task_cfg"], plan["num_envs"], plan["device"])
     stats = EpisodeReturnsByClass(env)
     try:
-        runner = FaultLocoRunner(stats, copy.deepcopy(plan["agent_cfg"]), log_dir=str(plan["run_dir"]),
-                                 device=plan["device"])
+        log_dir = None if plan.get("rank", 0) > 0 else str(plan["run_dir"])
+        runner = FaultLocoRunner(stats, copy.deepcopy(plan["agent_cfg"]), log_dir=log_dir, device=plan["device"])
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"agent config rejected: {e}") from None
     if "ckpt" in plan:
@@ -204,13 +232,16 @@ def train(args: argparse.Namespace, argv: list[str] | None) -> int:
     started = time.time()
     plan = _plan(args)
     env, stats, runner = _build_runner(plan)
-    _write_run_files(plan, argv)  # first write: everything before this point only validates and builds
+    if plan.get("rank", 0) == 0:
+        _write_run_files(plan, argv)  # first write: everything before this point only validates and builds
     todo = plan["max_iterations"] - plan["start_iteration"]
     hook = ProgressHook(runner, stats, plan["max_iterations"] - 1, started, args.max_minutes)
     print(f"[{PROG}] run dir {plan['run_dir']} | iterations {plan['start_iteration']}..{plan['max_iterations'] - 1}")
     try:
         runner.learn(todo, init_at_random_ep_len=plan["start_iteration"] == 0)
     except TimeBudgetReached as stop:
+        if plan.get("rank", 0) > 0:
+            return 0
         runner.save(os.path.join(str(plan["run_dir"]), f"model_{stop.iteration}.pt"))
         runner.logger.stop_logging_writer()
         print(f"[{PROG}] --max-minutes {args.max_minutes} reached after iteration {stop.iteration}; saved "
