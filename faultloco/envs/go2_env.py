@@ -336,7 +336,7 @@ class FaultLocoEnv(VecEnv):
             friction = f["geom_friction"]
             robot_geoms = torch.as_tensor(ix.collision_geom_ids, device=self.device)
             feet = torch.as_tensor(ix.foot_geom_ids, device=self.device)
-            if self.randomizer._on("friction"):
+            if self.randomizer.enabled("friction"):
                 friction[:, robot_geoms, 0] = v["body_friction"].unsqueeze(-1)
                 friction[:, feet, 0] = v["foot_friction"]
             f["body_mass"][:, self._i_massive] = v["body_mass"]

@@ -119,6 +119,10 @@ class DomainRandomizer:
         if self.cfg["friction"]["per"] not in ("env", "foot"):
             raise ValueError("randomization.friction.per must be 'env' or 'foot'")
 
+    def enabled(self, name: str) -> bool:
+        """Whether randomization term ``name`` is active (the master switch and its own)."""
+        return self._on(name)
+
     def _on(self, name: str) -> bool:
         """Whether a term is active (master switch and its own)."""
         return bool(self.cfg["enabled"]) and bool(self.cfg[name]["enabled"])
