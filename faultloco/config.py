@@ -112,6 +112,19 @@ def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: st
     return out
 
 
+def merge_defaults(defaults: dict, cfg: dict | None, where: str) -> dict:
+    """``defaults`` overridden by ``cfg`` (recursively); an unknown key is a ConfigError naming the section."""
+    out = copy.deepcopy(defaults)
+    for key, value in (cfg or {}).items():
+        if key not in defaults:
+            raise ConfigError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
+        if isinstance(defaults[key], dict) and isinstance(value, dict):
+            out[key] = merge_defaults(defaults[key], value, f"{where}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
 def check_keys(section: dict, valid: set[str] | list[str], where: str) -> None:
     """Raise ConfigError if ``section`` has keys outside ``valid``."""
     unknown = set(section) - set(valid)

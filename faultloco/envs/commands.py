@@ -8,9 +8,10 @@ is commanded to stand for the whole run (reference: 500 of 10240).
 
 from __future__ import annotations
 
-import copy
 
 import torch
+
+from faultloco.config import merge_defaults as _merge
 
 _DEFAULTS = {
     "ranges": {"lin_vel_x": [-0.3, 0.3], "lin_vel_y": [-0.25, 0.25], "ang_vel_z": [-0.3, 0.3]},
@@ -20,19 +21,6 @@ _DEFAULTS = {
     "num_standing_envs": None,
     "move_threshold": 0.01,
 }
-
-
-def _merge(defaults: dict, cfg: dict | None, where: str) -> dict:
-    """Defaults overridden by cfg (recursively); unknown keys are an error naming the section."""
-    out = copy.deepcopy(defaults)
-    for key, value in (cfg or {}).items():
-        if key not in defaults:
-            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
-        if isinstance(defaults[key], dict) and isinstance(value, dict):
-            out[key] = _merge(defaults[key], value, f"{where}.{key}")
-        else:
-            out[key] = value
-    return out
 
 
 class CommandManager:

@@ -24,12 +24,13 @@ its lock position is ``joint_pos`` of that call; physics after that call sees it
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 import yaml
+
+from faultloco.config import merge_defaults as _merge
 
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_TYPES = ("hip", "thigh", "calf")
@@ -172,19 +173,6 @@ def canonical_name(name: str) -> str:
 def get_pattern(name: str) -> FaultPattern:
     """The catalogue pattern for a name or alias."""
     return CATALOGUE[canonical_name(name)]
-
-
-def _merge(defaults: dict, cfg: dict | None, where: str) -> dict:
-    """Defaults overridden by cfg (recursively); unknown keys are an error naming the section."""
-    out = copy.deepcopy(defaults)
-    for key, value in (cfg or {}).items():
-        if key not in defaults:
-            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
-        if isinstance(defaults[key], dict) and isinstance(value, dict):
-            out[key] = _merge(defaults[key], value, f"{where}.{key}")
-        else:
-            out[key] = value
-    return out
 
 
 def load_fault_set(name_or_path: str | Path) -> list[dict]:

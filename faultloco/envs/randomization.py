@@ -23,6 +23,8 @@ import copy
 
 import torch
 
+from faultloco.config import merge_defaults as _merge
+
 NUM_JOINTS = 12
 NUM_FEET = 4
 
@@ -53,19 +55,6 @@ NOMINAL_KEYS = (
     "friction", "body_mass", "base_body_index", "base_com", "joint_frictionloss", "joint_damping",
     "joint_armature", "kp", "kd", "torque_delay",
 )
-
-
-def _merge(defaults: dict, cfg: dict | None, where: str) -> dict:
-    """Defaults overridden by cfg (recursively); unknown keys are an error naming the section."""
-    out = copy.deepcopy(defaults)
-    for key, value in (cfg or {}).items():
-        if key not in defaults:
-            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(defaults)}")
-        if isinstance(defaults[key], dict) and isinstance(value, dict):
-            out[key] = _merge(defaults[key], value, f"{where}.{key}")
-        else:
-            out[key] = value
-    return out
 
 
 def preset(name: str) -> dict:
