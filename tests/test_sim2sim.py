@@ -43,7 +43,7 @@ def make_env_cfg() -> dict:
 class ZeroPolicy:
     """Stands in for an ONNX policy: always the default pose (action 0)."""
 
-    policy_dim, estimator_dim = 216, 240
+    policy_dim, estimator_dim, proprio_dim, is_mlp = 216, 240, 216, False
 
     def __call__(self, pol, est, override=-1):  # noqa: ANN001, ANN204
         return PolicyOutput(np.zeros(12), None, None, None)
@@ -201,3 +201,34 @@ def test_expert_override_label_routes_the_scheduled_fault(onnx_policy) -> None: 
     # the fault is in the physics too: the rear legs' motors produce no torque
     failed = np.array(get_pattern("LH+RH").mask)
     assert np.all(dep.motor(np.ones(12), np.zeros(12), np.zeros(12))[failed] == 0.0)
+
+
+def test_mlp_baseline_gets_the_oracle_fault_one_hot(tmp_path) -> None:  # noqa: ANN001
+    """An exported MLPModel ([policy, fault one-hot] input) runs too; its one-hot follows the fault schedule."""
+    from faultloco.runners import FaultLocoRunner
+
+    env = make_env("go2_flat", 2, "cpu")
+    cfg = yaml.safe_load(config_file("agents", "mlp_small.yaml").read_text())
+    cfg["logger"] = None
+    runner = FaultLocoRunner(env, cfg, log_dir=None)
+    path = runner.export_policy_to_onnx(str(tmp_path), "mlp.onnx")
+    policy = OnnxPolicy(path)
+    assert policy.is_mlp and policy.policy_dim == 220 and policy.proprio_dim == 216
+    seen = []
+    original = policy.__call__
+
+    class Spy:
+        is_mlp, policy_dim, proprio_dim, estimator_dim = True, 220, 216, 0
+        num_fault_classes, metadata, has_override = 0, {}, False
+
+        def __call__(self, obs, est=None, override=-1):
+            seen.append(obs[216:].copy())
+            return original(obs)
+
+    world = build_world(make_env_cfg(), 0.002)
+    dep = Deployment(world, Spy(), make_env_cfg(), 0.002, 20.0, 1.5, 0, parse_faults("0:no_fail,0.1:LH+RH"),
+                     parse_commands("0:0,0,0"), "auto", ["no_fail", "LF", "LH", "LH+RH"])
+    dep.reset()
+    for _ in range(10):
+        dep.step()
+    assert np.array_equal(seen[0], [1, 0, 0, 0]) and np.array_equal(seen[-1], [0, 0, 0, 1])

@@ -46,6 +46,19 @@ class OnnxPolicy:
         self.num_fault_classes = int(shapes["fault_logits"][-1]) if "fault_logits" in shapes else 0
         meta = self.session.get_modelmeta().custom_metadata_map
         self.metadata = {k: _maybe_json(v) for k, v in meta.items()}
+        # A monolithic MLP baseline (rsl-rl MLPModel export) has one input: [policy group, fault one-hot].
+        self.is_mlp = "policy_obs" not in self.inputs
+        self.proprio_dim = self._proprio_dim()
+
+    def _proprio_dim(self) -> int:
+        """Width of the policy group inside the first input (the MLP's input also holds the fault one-hot)."""
+        if not self.is_mlp:
+            return self.policy_dim
+        dims = self.metadata.get("obs_dims")
+        if isinstance(dims, dict) and "policy" in dims:
+            return int(dims["policy"])
+        flat, rough = 216, 385  # docs/observations.md; exports without metadata: the largest that fits
+        return rough if self.policy_dim >= rough else flat
 
     def __call__(self, policy_obs: np.ndarray, estimator_obs: np.ndarray | None = None, override: int = -1) -> PolicyOutput:
         feed = {self._policy_name: policy_obs.reshape(1, -1).astype(np.float32)}

@@ -83,11 +83,16 @@ class Deployment:
         self.clip, self.alpha, self.scale = float(act.get("clip", 3.0)), float(act.get("ema_alpha", 0.8)), float(
             act.get("scale", 0.5))
         self.motor = PDDCMotor(kp, kd, delay_steps)
-        rough = policy.policy_dim > FLAT_POLICY_DIM
+        rough = policy.proprio_dim > FLAT_POLICY_DIM
         self.obs = ObservationBuilder(world.model, world.index, height_scan=rough, height_fn=world.height_at)
-        if self.obs.policy_dim != policy.policy_dim or (policy.estimator_dim and self.obs.estimator_dim != policy.estimator_dim):
+        # MLP baseline: its input ends with the one-hot of the (oracle) fault expert, as in training
+        self.onehot_dim = policy.policy_dim - policy.proprio_dim
+        if self.obs.policy_dim != policy.proprio_dim or self.onehot_dim < 0 or (
+            policy.estimator_dim and self.obs.estimator_dim != policy.estimator_dim
+        ):
             raise ValueError(f"policy expects inputs ({policy.policy_dim}, {policy.estimator_dim}); this deployment "
-                             f"builds ({self.obs.policy_dim}, {self.obs.estimator_dim})")
+                             f"builds ({self.obs.policy_dim} + {max(self.onehot_dim, 0)} one-hot, "
+                             f"{self.obs.estimator_dim})")
         self.faults, self.commands, self.override = faults, commands, override
         self.recorder = Recorder(class_names, self.policy_dt)
         self.default = DEFAULT_JOINT_POS_TYPE_MAJOR.numpy().astype(np.float64)
@@ -134,7 +139,12 @@ class Deployment:
         self.motor.set_failed(np.array(get_pattern(fault).mask))
         pol, est = self.obs.compute(d, cmd, self.last_action)
         self.last_obs = (pol, est)  # what the policy saw this step (tests compare it with training's)
-        out = self.policy(pol, est, self._override(fault))
+        if self.onehot_dim:
+            onehot = np.zeros(self.onehot_dim)
+            onehot[min(get_pattern(fault).expert, self.onehot_dim - 1)] = 1.0
+            out = self.policy(np.concatenate([pol, onehot]))
+        else:
+            out = self.policy(pol, est, self._override(fault))
         v = ix.free_qvel_adr
         lin_vel = quat_rotate_inv(d.qpos[ix.free_qpos_adr + 3 : ix.free_qpos_adr + 7], d.qvel[v : v + 3])
         ang_z = float(d.qvel[v + 5])
@@ -232,7 +242,9 @@ def run(args: argparse.Namespace) -> dict:
     if args.duration is None:
         args.duration = 0.0 if args.keyboard else 10.0
     policy = OnnxPolicy(args.onnx)
-    task = args.task or ("go2_rough" if policy.policy_dim > FLAT_POLICY_DIM else "go2_flat")
+    task = args.task or policy.metadata.get("task") or (
+        "go2_rough" if policy.proprio_dim > FLAT_POLICY_DIM else "go2_flat"
+    )
     task_cfg = make_task_cfg(task)
     tile = tuple(int(v) for v in args.tile.split(","))
     world = build_world(task_cfg, args.sim_dt, args.terrain, tile)

@@ -28,6 +28,7 @@ from faultloco.envs.actuator import MAX_DELAY, contact_peak_kernel, pd_dc_motor_
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
 wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING  # no per-module load lines (hundreds of MuJoCo-Warp kernels)
 
 # Overflow bits that mean physics was dropped; ITERATIONS/LS_ITERATIONS only say the solver hit its cap.
 _FATAL_OVERFLOW = {
