@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
@@ -112,7 +111,7 @@ class FaultLocoEnv(VecEnv):
         self._i_hips, self._i_thighs = as_idx(ix.hip_body_ids), as_idx(ix.thigh_body_ids)
         self._base = int(ix.base_body_id)
         self.mjm = mjm
-        self.terrain_heights = self.terrain.to(self.device)
+        self.terrain.to(self.device)
 
     def _build_managers(self, cfg: dict) -> None:
         n, dev, g = self.num_envs, self.device, self.generator
@@ -393,7 +392,7 @@ class FaultLocoEnv(VecEnv):
         s.foot_air_time, s.foot_contact_time = self.feet.air_time, self.feet.contact_time
         s.last_air_time, s.last_contact_time = self.feet.last_air_time, self.feet.last_contact_time
         s.foot_swing_peak_z = self.feet.swing_peak_z
-        s.foot_terrain_h = self.terrain_heights.height_at(foot_pos[..., :2])
+        s.foot_terrain_h = self.terrain.height_at(foot_pos[..., :2])
         s.hip_pos_w = sim.xpos[:, self._i_hips]
         s.thigh_pos_w = sim.xpos[:, self._i_thighs]
         s.com_pos_w = sim.subtree_com[:, self._base]
@@ -412,7 +411,7 @@ class FaultLocoEnv(VecEnv):
     def _scan(self, points: torch.Tensor, base_pos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
         """Terrain heights at yaw-aligned grid points around each base: [N, M]."""
         xy = base_pos[:, None, :2] + rotate_xy(points[None], yaw[:, None])
-        return self.terrain_heights.height_at(xy)
+        return self.terrain.height_at(xy)
 
     def _point_velocity(self, bodies: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """World velocity of points fixed to bodies, from MuJoCo's com-based cvel (rot:lin at the root's COM)."""
@@ -510,7 +509,3 @@ class FaultLocoEnv(VecEnv):
     def close(self) -> None:
         pass
 
-
-def mj_model_for_viewing(env: FaultLocoEnv) -> mujoco.MjModel:
-    """The compiled MuJoCo model of the env (for rendering and sim-to-sim)."""
-    return env.mjm
