@@ -1,6 +1,6 @@
 """End-to-end training throughput (collection + PPO update) with FaultLocoRunner on one GPU.
 
-    python benchmarks/train_throughput.py --task go2_rough --agent moe_large --num-envs 16384 --iterations 4
+    python benchmarks/train_throughput.py --task go2_rough --agent moe_large --num-envs 16384 --iterations 4 [--cuda-graph]
 
 Prints and writes per-iteration collection and learning times; steps/s = num_envs x num_steps_per_env / time.
 The first iteration includes kernel loading and CUDA-graph capture and is reported separately.
@@ -27,11 +27,12 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=4)
     p.add_argument("--device", default="cuda:0")
     p.add_argument("--out", default=None)
+    p.add_argument("--cuda-graph", action="store_true", help="capture the env's torch work (env.cuda_graph=true)")
     p.add_argument("agent_overrides", nargs="*", help="agent config overrides key.sub=value")
     args = p.parse_args()
     from faultloco.config import apply_overrides
 
-    env = make_env(args.task, args.num_envs, args.device)
+    env = make_env(args.task, args.num_envs, args.device, **{"env.cuda_graph": args.cuda_graph})
     cfg = apply_overrides(load_named("agent", args.agent), args.agent_overrides, source=args.agent)
     cfg["check_for_nan"] = False  # one host sync per obs group per step otherwise
     runner = FaultLocoRunner(env, cfg, log_dir=None, device=args.device)

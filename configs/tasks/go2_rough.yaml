@@ -36,7 +36,9 @@ env:
   init_height: 0.35          # base spawn height above the terrain (m); the robot settles to ~0.30
   spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
   overflow_check_interval: 100
-  cuda_graph: true           # CUDA: capture the whole env step in one graph after two eager steps
+  # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps.
+  # Off until benchmarks/graph_equivalence.py has confirmed the split capture on a GPU (docs/benchmarks.md).
+  cuda_graph: false
   seed: 42
 
 robot:

@@ -39,7 +39,10 @@ def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, ov
         torch.cuda.init()
         torch.cuda.reset_peak_memory_stats(dev.index or 0)
     t0 = time.perf_counter()
-    env = make_env(task, num_envs, device, **dict(o.split("=", 1) for o in overrides))
+    from faultloco.config import parse_override
+
+    parsed = {".".join(k): v for k, v in (parse_override(o) for o in overrides)}  # values are YAML
+    env = make_env(task, num_envs, device, **parsed)
     build_s = time.perf_counter() - t0
     gen = torch.Generator(device=dev)
     gen.manual_seed(0)
