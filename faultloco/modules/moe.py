@@ -776,20 +776,35 @@ class _OnnxMoEActor(_ExportMoEBase):
 class _TorchMoEActor(_ExportMoEBase):
     """TorchScript-able deployment module (any batch size); forward returns the actions."""
 
+    def __init__(self, model: MoEActor) -> None:
+        super().__init__(model)
+        self.dispatch = _SparseDispatch(model.experts, model.output_dim)
+
     def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor) -> torch.Tensor:
         vel, logits = self._aux(policy_obs, estimator_obs)
         expert = self.class_to_expert[torch.argmax(logits, dim=-1)]
-        z = self._latent(policy_obs, vel)
+        return self.dispatch(self._latent(policy_obs, vel), expert)
+
+    @torch.jit.export
+    def reset(self) -> None:
+        pass
+
+
+class _SparseDispatch(nn.Module):
+    """TorchScript-able conditional computation: each expert head runs only on the samples routed to it."""
+
+    def __init__(self, experts: nn.ModuleList, output_dim: int) -> None:
+        super().__init__()
+        self.experts = copy.deepcopy(experts)
+        self.output_dim = output_dim
+
+    def forward(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
         out = torch.zeros(z.shape[0], self.output_dim, dtype=z.dtype, device=z.device)
         for k, head in enumerate(self.experts):
             idx = torch.nonzero(expert == k).squeeze(-1)
             if idx.numel() > 0:
                 out = out.index_copy(0, idx, head(z.index_select(0, idx)))
         return out
-
-    @torch.jit.export
-    def reset(self) -> None:
-        pass
 
 
 class _TorchMoECritic(nn.Module):
@@ -797,17 +812,10 @@ class _TorchMoECritic(nn.Module):
         super().__init__()
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
         self.encoder = copy.deepcopy(model.encoder)
-        self.experts = copy.deepcopy(model.experts)
-        self.output_dim = model.output_dim
+        self.dispatch = _SparseDispatch(model.experts, model.output_dim)
 
     def forward(self, x: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
-        z = self.encoder(self.obs_normalizer(x))
-        out = torch.zeros(z.shape[0], self.output_dim, dtype=z.dtype, device=z.device)
-        for k, head in enumerate(self.experts):
-            idx = torch.nonzero(expert == k).squeeze(-1)
-            if idx.numel() > 0:
-                out = out.index_copy(0, idx, head(z.index_select(0, idx)))
-        return out
+        return self.dispatch(self.encoder(self.obs_normalizer(x)), expert)
 
     @torch.jit.export
     def reset(self) -> None:
