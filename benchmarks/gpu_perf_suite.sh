@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# One GPU call that runs every performance check of docs/benchmarks.md, in order, and writes each result
+# (JSON + log) under $OUT. Each step has its own time limit so that one failure does not cost the rest.
+#
+#   bash benchmarks/gpu_perf_suite.sh            # after the kit's setup, with PYTHONPATH=/tmp/site:$PWD
+#
+# Steps: graph equivalence (deterministic, then with randomization and resets), env throughput with and
+# without the env CUDA graph, PPO update time (sparse and dense rollout dispatch), end-to-end training
+# throughput. Reads SUITE_SKIP (space-separated step names) to leave steps out.
+set -uo pipefail
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
+
+step() {  # step NAME LIMIT_S CMD...
+  local name=$1 limit=$2
+  shift 2
+  if [[ " ${SUITE_SKIP:-} " == *" $name "* ]]; then echo "== $name: skipped"; return; fi
+  echo "== $name ($(date +%T), limit ${limit}s): $*"
+  local t0=$SECONDS
+  timeout "$limit" "$@" >"$OUT/$name.log" 2>&1
+  local rc=$?
+  echo "== $name: rc $rc in $((SECONDS - t0)) s"
+  tail -n 25 "$OUT/$name.log"
+}
+
+step equiv_norandom 150 python benchmarks/graph_equivalence.py --num-envs 512 --steps 20 --no-random \
+  --action-std 0.0 --out "$OUT/equiv_norandom.json"
+mkdir -p /tmp/suite && cp "$OUT"/equiv_*.json /tmp/suite/ 2>/dev/null
+step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 20 --out "$OUT/equiv_random.json"
+step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
+  --out "$OUT/env_graph.json" env.cuda_graph=true
+step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
+  --out "$OUT/env_eager.json" env.cuda_graph=false
+step ppo_sparse 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_sparse.json"
+step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
+  --steps 24 --out "$OUT/ppo_dense.json" actor.inference_dispatch=dense
+step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
+  --cuda-graph --out "$OUT/train_graph.json"
+step train_eager 120 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 3 \
+  --out "$OUT/train_eager.json"
+echo "== suite done at $(date +%T)"

@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Train MoE Large and MLP Large side by side on one GPU with the same budget (wall clock, envs, seed), then
+# copy each run directory (configs, run.json, tensorboard events, latest checkpoint) under $OUT/runs.
+#
+#   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
+#   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
+#
+# Both processes share the GPU for the whole budget, so each gets about half of it: the comparison is at
+# equal wall clock and (nearly) equal env steps. GRAPH=true|false sets the env's CUDA-graph capture
+# (default: true only if /tmp/suite/equiv_norandom.json, written by gpu_perf_suite.sh, shows the captured
+# step matching the eager one).
+set -uo pipefail
+OUT=${OUT:-/tmp/out}
+MINUTES=${MINUTES:-8}
+NUM_ENVS=${NUM_ENVS:-8192}
+AGENTS=${AGENTS:-"moe_large mlp_large"}
+RUNS=${RUNS_DIR:-/tmp/runs}
+mkdir -p "$OUT" "$RUNS"
+if [[ -z ${GRAPH:-} ]]; then
+  GRAPH=$(python - <<'EOF'
+import json, pathlib
+p = pathlib.Path("/tmp/suite/equiv_norandom.json")
+ok = False
+if p.exists():
+    d = json.loads(p.read_text())
+    ok = bool(d.get("graph_captured")) and max(d["qpos_per_step"]) <= 1e-3
+print("true" if ok else "false")
+EOF
+)
+fi
+echo "env.cuda_graph=$GRAPH minutes=$MINUTES"
+pids=()
+if [[ -n ${RESUME:-} ]]; then
+  for run in $RESUME; do
+    name=$(basename "$run")
+    python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" "task.env.cuda_graph=$GRAPH" \
+      >"$OUT/train_$name.log" 2>&1 &
+    pids+=($!)
+  done
+else
+  for agent in $AGENTS; do
+    python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations 20000 \
+      --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
+      >"$OUT/train_$agent.log" 2>&1 &
+    pids+=($!)
+  done
+fi
+for pid in "${pids[@]}"; do wait "$pid"; echo "train pid $pid: rc $?"; done
+for log in "$OUT"/train_*.log; do echo "== $log"; grep -v "^\s*$" "$log" | tail -n 6; done
+mkdir -p "$OUT/runs"
+for run in "$RUNS"/*/*/; do
+  name=$(basename "$run")
+  dest="$OUT/runs/$name"
+  mkdir -p "$dest"
+  cp "$run"/*.yaml "$run"/*.json "$dest"/ 2>/dev/null
+  find "$run" -maxdepth 1 -name "events.out*" -exec cp {} "$dest"/ \;
+  latest=$(ls "$run"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1 &/' | sort -n | tail -n 1 | cut -d' ' -f2)
+  [[ -n $latest ]] && cp "$latest" "$dest"/
+done
+du -sh "$OUT/runs"/*
