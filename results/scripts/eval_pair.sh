@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Evaluate a trained MoE run against a trained MLP run the way the paper's Fig. 4 does, and the MoE's routing:
+#
+#   MOE=/tmp/runs/go2_rough/<moe run> MLP=/tmp/runs/go2_rough/<mlp run> bash results/scripts/eval_pair.sh
+#
+# 1. fig4:          both runs, NUM_ENVS robots split evenly over the four fault modes, faults from reset,
+#                   STEPS policy steps with auto-resets, MoE routed by its own classifier (deployment setting).
+# 2. route_label:   the MoE routed by the ground-truth fault label instead (same robots, same seed).
+# 3. onset_cls / onset_label: faults start mid-episode (random onset); the classifier's accuracy and detection
+#                   delay, and the reward gap to label routing.
+# Every eval directory (metrics.json, compare.json, per_env*.csv, violin plots) is copied under $OUT/eval.
+set -uo pipefail
+OUT=${OUT:-/tmp/out}
+NUM_ENVS=${NUM_ENVS:-8192}
+STEPS=${STEPS:-1000}
+: "${MOE:?set MOE to the MoE run directory}" "${MLP:?set MLP to the MLP run directory}"
+play() { echo "== faultloco-play $*"; python -m faultloco.cli.play "$@" 2>&1 | grep -v "^\s*$" | tail -n 14; }
+play --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS" --name fig4
+play --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS" --name route_label
+play --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_cls
+play --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_label
+mkdir -p "$OUT/eval"
+cp -r "$MOE/eval/." "$OUT/eval/"
