@@ -147,6 +147,7 @@ class FaultLocoEnv(VecEnv):
         self._scan_points = self.observations.height_scan_points() if self.observations.height_scan_dim else (
             torch.zeros(0, 2, device=dev)
         )
+        self._all_scan_points = torch.cat((self._pose_points, self._scan_points), dim=0)
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
@@ -392,14 +393,18 @@ class FaultLocoEnv(VecEnv):
         s.foot_air_time, s.foot_contact_time = self.feet.air_time, self.feet.contact_time
         s.last_air_time, s.last_contact_time = self.feet.last_air_time, self.feet.last_contact_time
         s.foot_swing_peak_z = self.feet.swing_peak_z
-        s.foot_terrain_h = self.terrain.height_at(foot_pos[..., :2])
         s.hip_pos_w = sim.xpos[:, self._i_hips]
         s.thigh_pos_w = sim.xpos[:, self._i_thighs]
         s.com_pos_w = sim.subtree_com[:, self._base]
+        # one terrain lookup for the feet, the pose scan and the height scan (one set of kernels, not three)
         yaw = yaw_of(quat)
-        s.pose_scan_h = self._scan(self._pose_points, s.base_pos_w, yaw)
+        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(self._all_scan_points[None], yaw[:, None])
+        heights = self.terrain.height_at(torch.cat((foot_pos[..., :2], scan_xy), dim=1))
+        n_pose = self._pose_points.shape[0]
+        s.foot_terrain_h = heights[:, :4]
+        s.pose_scan_h = heights[:, 4 : 4 + n_pose]
         if self._scan_points.shape[0] > 0:
-            s.height_scan_h = self._scan(self._scan_points, s.base_pos_w, yaw)
+            s.height_scan_h = heights[:, 4 + n_pose :]
 
         f = self.faults
         s.joint_health, s.leg_ok, s.num_legs_down = f.joint_health, f.leg_ok, f.num_legs_down
@@ -407,11 +412,6 @@ class FaultLocoEnv(VecEnv):
         s.kp_scale = self.kp_scale * f.kp_mult
         s.kd_scale = self.kd_scale * f.kd_mult
         s.episode_length = self.episode_length
-
-    def _scan(self, points: torch.Tensor, base_pos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-        """Terrain heights at yaw-aligned grid points around each base: [N, M]."""
-        xy = base_pos[:, None, :2] + rotate_xy(points[None], yaw[:, None])
-        return self.terrain.height_at(xy)
 
     def _point_velocity(self, bodies: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """World velocity of points fixed to bodies, from MuJoCo's com-based cvel (rot:lin at the root's COM)."""
