@@ -36,8 +36,12 @@ step ppo_sparse 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent
   --num-envs 16384 --steps 24 --out "$OUT/ppo_sparse.json"
 step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_dense.json" actor.inference_dispatch=dense
+step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
 step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
   --cuda-graph --out "$OUT/train_graph.json"
+step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 \
+  --iterations 4 --cuda-graph --out "$OUT/train_graph_ppograph.json" algorithm.cuda_graph_update=true
 step train_eager 120 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 3 \
   --out "$OUT/train_eager.json"
 echo "== suite done at $(date +%T)"

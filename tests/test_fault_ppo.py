@@ -1,4 +1,4 @@
-"""FaultPPO: exact stock-PPO regression, joint auxiliary losses, recorded rollout decisions, schedule counter,
+"""FaultPPO: stock-PPO regression (to float rounding), joint auxiliary losses, recorded rollout decisions, schedule counter,
 and the update benchmark on small sizes."""
 
 from __future__ import annotations
@@ -50,8 +50,9 @@ def stock(cfg: dict) -> dict:
 
 
 def assert_same_params(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    # fused Adam with a float32 device learning rate rounds differently from rsl-rl's foreach Adam (~1e-8)
     for (n, pa), (_, pb) in zip(a.named_parameters(), b.named_parameters()):
-        assert torch.equal(pa, pb), n
+        assert torch.allclose(pa, pb, rtol=1e-5, atol=1e-6), n
 
 
 @pytest.mark.parametrize("actor", ["mlp", "moe"])
@@ -64,7 +65,7 @@ def test_matches_stock_ppo_without_aux(actor: str) -> None:
     assert not torch.equal(next(before.actor.parameters()), next(fault.actor.parameters()))  # it did update
     assert_same_params(fault.actor, ref.actor)
     assert_same_params(fault.critic, ref.critic)
-    assert fault.learning_rate == ref.learning_rate
+    assert fault.learning_rate == pytest.approx(ref.learning_rate, rel=1e-6)
     for k in ("value", "surrogate", "entropy"):
         assert loss_f[k] == pytest.approx(loss_r[k], rel=1e-6)
     if actor == "moe":
@@ -136,3 +137,40 @@ def test_benchmark_ppo_update_small(name: str) -> None:
     assert r["update_s"] > 0 and r["act_step_s"] > 0
     assert all(math.isfinite(v) for k, v in r["loss"].items())
     assert r["actor_params"] > 0 and r["num_envs"] == 16
+
+
+@pytest.mark.parametrize("kl, expected", [(0.05, 1e-3 / 1.5), (0.001, 1.5e-3), (0.01, 1e-3), (0.0, 1e-3)])
+def test_device_learning_rate_follows_rsl_rl_rule(kl: float, expected: float) -> None:
+    alg, _ = build_and_update(small_train_cfg("mlp"), do_update=False)
+    assert isinstance(alg.optimizer.param_groups[0]["lr"], torch.Tensor)
+    alg.learning_rate = 1e-3
+    alg._adapt_learning_rate(torch.tensor(kl))  # desired_kl 0.01: /1.5 above 0.02, *1.5 below 0.005 (and > 0)
+    assert alg.learning_rate == pytest.approx(expected, rel=1e-6)
+    assert all(g["lr"] is alg.optimizer.param_groups[0]["lr"] for g in alg.optimizer.param_groups)
+
+
+def test_non_adam_optimizer_keeps_host_learning_rate() -> None:
+    cfg = small_train_cfg("mlp")
+    cfg["algorithm"]["optimizer"] = "sgd"
+    alg, loss = build_and_update(cfg)
+    assert type(alg.optimizer) is torch.optim.SGD
+    assert isinstance(alg.optimizer.param_groups[0]["lr"], float) and math.isfinite(loss["value"])
+
+
+def test_cuda_graph_update_refuses_cpu() -> None:
+    cfg = small_train_cfg("mlp")
+    cfg["algorithm"]["cuda_graph_update"] = True
+    with pytest.raises(ValueError, match="cuda_graph_update is not supported with: device cpu is not CUDA"):
+        build_and_update(cfg, do_update=False)
+
+
+def test_learning_rate_survives_checkpoint_round_trip() -> None:
+    alg, _ = build_and_update(small_train_cfg("moe"))
+    alg.learning_rate = 3.3e-4
+    saved = alg.save()
+    fresh, _ = build_and_update(small_train_cfg("moe"), do_update=False)
+    saved["optimizer_state_dict"]["param_groups"][0]["lr"] = 3.3e-4  # a checkpoint written with a float lr
+    fresh.load(saved, None, strict=True)
+    lr = fresh.optimizer.param_groups[0]["lr"]
+    assert isinstance(lr, torch.Tensor) and fresh.learning_rate == pytest.approx(3.3e-4)
+    assert all(g["lr"] is lr for g in fresh.optimizer.param_groups)

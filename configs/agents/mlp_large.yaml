@@ -24,6 +24,7 @@ algorithm:
   desired_kl: 0.01
   normalize_advantage_per_mini_batch: false
   aux_loss_coefs: {}
+  cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
 actor:
   class_name: MLPModel
   hidden_dims: [128, 128, 128]

@@ -101,7 +101,6 @@ def bench_ppo(agent: str, num_envs: int, steps: int, device: str, repeats: int, 
 
     cfg = apply_overrides(load_named("agent", agent), overrides, source=f"agent {agent!r}")
     out = benchmark_ppo_update(cfg, num_envs=num_envs, num_steps=steps, device=device, repeats=repeats, **dims)
-    out.pop("loss", None)
     out.update({"agent": agent, "update_ms": 1e3 * out["update_s"], "act_step_ms": 1e3 * out["act_step_s"]})
     return out
 

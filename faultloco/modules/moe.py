@@ -582,24 +582,29 @@ class MoEActor(_MoEBase):
 
     @torch.no_grad()
     def aux_metrics(self, obs: TensorDict) -> dict[str, float]:
-        """Classifier accuracy, velocity RMSE, classifier-routing accuracy, per-expert counts and action std."""
-        m: dict[str, float] = {}
+        """Classifier accuracy, velocity RMSE, classifier-routing accuracy, per-expert counts and action std.
+
+        Computed as device tensors and fetched in one transfer (one host sync per update, not one per metric).
+        """
+        t: dict[str, torch.Tensor] = {}
         if self.estimator is not None and self.vel_label_group in obs.keys():
             err = self.estimate_velocity(obs) - obs[self.vel_label_group]
-            m["Aux/vel_rmse"] = float(err.pow(2).mean().sqrt())
+            t["Aux/vel_rmse"] = err.pow(2).mean().sqrt()
         if self.classifier is not None and self.fault_class_group in obs.keys():
             logits = self.fault_logits(obs)
             pred = logits.argmax(-1).reshape(-1)
-            m["Aux/fault_cls_acc"] = float((pred == obs[self.fault_class_group].reshape(-1).long()).float().mean())
+            t["Aux/fault_cls_acc"] = (pred == obs[self.fault_class_group].reshape(-1).long()).float().mean()
             if self.expert_group in obs.keys():
                 label = obs[self.expert_group].reshape(-1).long()
-                m["Aux/routing_acc"] = float((self.class_to_expert[pred] == label).float().mean())
+                t["Aux/routing_acc"] = (self.class_to_expert[pred] == label).float().mean()
         routed = self.routed_experts(obs)
         counts = torch.bincount(routed, minlength=self.num_experts)
         stds = self.expert_action_std()
         for k in range(self.num_experts):
-            m[f"MoE/expert_{k}_count"] = float(counts[k])
-            m[f"MoE/expert_{k}_std"] = float(stds[k])
+            t[f"MoE/expert_{k}_count"] = counts[k]
+            t[f"MoE/expert_{k}_std"] = stds[k]
+        values = torch.stack([v.float() for v in t.values()]).tolist()
+        m: dict[str, float] = dict(zip(t, values))
         for name, p in self.schedule_probs().items():
             m[f"MoE/p_{name}"] = p
         return m

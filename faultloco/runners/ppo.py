@@ -12,7 +12,14 @@ The aux losses of actors that expose ``aux_losses`` (``vel_est``, ``fault_cls``,
 ``gate_entropy``) are averaged over the mini-batches and returned in the loss dict next to ``value``,
 ``surrogate``, ``entropy``; ``actor.aux_metrics`` on the whole rollout (keys with a ``/``, e.g.
 ``Aux/fault_cls_acc``, ``MoE/expert_0_count``) are added too. With a plain ``MLPModel`` actor, or with all
-coefficients 0, the parameter update is exactly stock PPO's.
+coefficients 0, the parameter update is stock PPO's up to float rounding (~1e-8: see below).
+
+Speed (docs/benchmarks.md): the mini-batch loop never waits for the GPU. rsl-rl syncs the host about seven
+times per mini-batch (the KL test of the adaptive learning rate, one ``.item()`` per logged loss); here the
+learning rate is a device tensor shared by the param groups of a *fused* Adam/AdamW (rsl-rl's optimizer is
+rebuilt with the same settings) and the KL rule runs as ``torch.where``, and the losses are summed on the
+device and fetched once per update. ``cuda_graph_update=True`` additionally captures one mini-batch step
+(forward, losses, backward, gradient clipping, Adam) in a CUDA graph and replays it for the others.
 
 Rollout decisions: if the actor has ``decision_record_spec()`` (classifier / scheduled routing, estimator
 velocity), ``act()`` stores the decisions the actor took as extra observation keys, so the update evaluates the
@@ -22,6 +29,8 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 import torch.nn as nn
@@ -43,15 +52,23 @@ class FaultPPO(PPO):
         storage: RolloutStorage,
         aux_loss_coefs: dict[str, float] | None = None,
         log_aux_metrics: bool = True,
+        cuda_graph_update: bool = False,
         **ppo_kwargs,
     ) -> None:
         """Args:
         aux_loss_coefs: weight of each auxiliary loss the actor returns from ``aux_losses`` (missing: 0, the
             loss is still logged). A name the actor does not produce raises a ValueError.
         log_aux_metrics: add ``actor.aux_metrics`` on the rollout to the loss dict.
+        cuda_graph_update: capture one mini-batch step (forward, losses, backward, clipping, Adam) in a CUDA
+            graph and replay it for the others (CUDA only; not with recurrent models, RND, symmetry, multi-GPU).
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         super().__init__(actor, critic, storage, **ppo_kwargs)
+        self.cuda_graph_update = bool(cuda_graph_update)
+        if self.cuda_graph_update:
+            self._check_capturable()
+        self._rebuild_optimizer(capturable=self.cuda_graph_update)
+        self._graph, self._graph_warmup = None, 3
         self.aux_loss_coefs = {k: float(v) for k, v in (aux_loss_coefs or {}).items()}
         self.log_aux_metrics = log_aux_metrics
         self.has_aux = callable(getattr(actor, "aux_losses", None))
@@ -87,151 +104,237 @@ class FaultPPO(PPO):
     def _aux_coef(self, name: str) -> float:
         return self.aux_loss_coefs.get(name, 0.0)
 
-    def update(self) -> dict[str, float]:  # noqa: C901 - mirrors PPO.update
-        """Run optimization epochs over stored batches and return mean losses (+ aux losses and metrics)."""
-        mean_value_loss = 0
-        mean_surrogate_loss = 0
-        mean_entropy = 0
-        mean_aux: dict[str, float] = {}
-        # RND loss
-        mean_rnd_loss = 0 if self.rnd else None
-        # Symmetry loss
-        mean_symmetry_loss = 0 if self.symmetry else None
+    def _mini_batch_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """One gradient step of PPO.update() (rsl-rl 5.5.1) + the aux losses; returns detached loss tensors.
 
-        # Get mini-batch generator
+        No host sync: the KL-adaptive learning rate is updated on the device (see :meth:`_adapt_learning_rate`).
+        """
+        original_batch_size = batch.observations.batch_size[0]
+        if self.normalize_advantage_per_mini_batch:
+            with torch.no_grad():
+                batch.advantages = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)
+        if self.symmetry:
+            self.symmetry.augment_batch(batch, original_batch_size)
+
+        with torch.amp.autocast(  # type: ignore[attr-defined]
+            device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
+        ):
+            self.actor(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[0],
+                       stochastic_output=True)
+            actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore[operator]
+            values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
+            # only the original samples count for KL and entropy under symmetry augmentation
+            distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
+            entropy = self.actor.output_entropy[:original_batch_size]
+
+            if self.desired_kl is not None and self.schedule == "adaptive":
+                with torch.inference_mode():
+                    kl = self.actor.get_kl_divergence(batch.old_distribution_params, distribution_params)
+                    self._adapt_learning_rate(torch.mean(kl))
+
+            ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))
+            advantages = torch.squeeze(batch.advantages)
+            surrogate = -advantages * ratio
+            surrogate_clipped = -advantages * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+            surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+
+            if self.use_clipped_value_loss:
+                value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
+                value_losses = (values - batch.returns).pow(2)
+                value_losses_clipped = (value_clipped - batch.returns).pow(2)
+                value_loss = torch.max(value_losses, value_losses_clipped).mean()
+            else:
+                value_loss = (batch.returns - values).pow(2).mean()
+
+            entropy_mean = entropy.mean()
+            loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+
+            # auxiliary losses of the actor (velocity estimator, fault classifier, gate losses)
+            aux_losses: dict[str, torch.Tensor] = {}
+            if self.has_aux:
+                aux_obs = batch.observations[:original_batch_size] if batch.masks is None else batch.observations
+                aux_losses = self.actor.aux_losses(aux_obs, masks=batch.masks)  # type: ignore[operator]
+                for name, aux_loss in aux_losses.items():
+                    coef = self._aux_coef(name)
+                    if coef != 0.0:
+                        loss = loss + coef * aux_loss
+
+            rnd_loss = self.rnd.compute_loss(batch.observations[:original_batch_size]) if self.rnd else None
+            symmetry_loss = None
+            if self.symmetry:
+                symmetry_loss = self.symmetry.compute_loss(self.actor, batch, original_batch_size)
+                if self.symmetry.use_mirror_loss:
+                    loss = loss + self.symmetry.mirror_loss_coeff * symmetry_loss
+
+        self.optimizer.zero_grad()
+        loss.backward()
+        if self.rnd:
+            self.rnd.optimizer.zero_grad()
+            rnd_loss.backward()
+        if self.is_multi_gpu:
+            self.reduce_parameters()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        if self.rnd:
+            self.rnd.optimizer.step()
+
+        out = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy_mean}
+        if rnd_loss is not None:
+            out["rnd"] = rnd_loss
+        if symmetry_loss is not None:
+            out["symmetry"] = symmetry_loss
+        out.update(aux_losses)
+        return {k: v.detach() for k, v in out.items()}
+
+    # ------------------------------------------------------------------------------------------------------
+    # learning rate on the device
+    @property
+    def learning_rate(self) -> float:
+        lr = self.__dict__.get("_lr")
+        return float(lr) if lr is not None else self.__dict__["_lr_init"]
+
+    @learning_rate.setter
+    def learning_rate(self, value) -> None:
+        lr = self.__dict__.get("_lr")
+        if lr is None:  # rsl-rl's constructor (before the rebuild), or an optimizer other than Adam/AdamW
+            self.__dict__["_lr_init"] = float(value)
+        else:
+            with torch.no_grad():
+                lr.copy_(torch.as_tensor(value, dtype=lr.dtype))
+
+    def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
+        """rsl-rl's KL-adaptive rule (÷1.5 above 2·desired_kl, ×1.5 below desired_kl/2) as device ops."""
+        if self.is_multi_gpu:
+            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+            kl_mean = kl_mean / self.gpu_world_size
+        lr = self.__dict__.get("_lr")
+        if lr is None:  # an optimizer kept from rsl-rl: host-side float lr, as upstream (one sync)
+            value = self.learning_rate
+            if kl_mean > self.desired_kl * 2.0:
+                value = max(1e-5, value / 1.5)
+            elif self.desired_kl / 2.0 > kl_mean > 0.0:
+                value = min(1e-2, value * 1.5)
+            self.learning_rate = value
+            for group in self.optimizer.param_groups:
+                group["lr"] = value
+            return
+        lower = torch.clamp(lr / 1.5, min=1e-5)
+        higher = torch.clamp(lr * 1.5, max=1e-2)
+        kl = kl_mean.to(lr.dtype)
+        new = torch.where(kl > self.desired_kl * 2.0, lower,
+                          torch.where((kl < self.desired_kl / 2.0) & (kl > 0.0), higher, lr))
+        if self.is_multi_gpu:
+            torch.distributed.broadcast(new, src=0)
+        lr.copy_(new)
+
+    def _rebuild_optimizer(self, capturable: bool) -> None:
+        """Adam/AdamW again, fused, with the learning rate as a device tensor shared by every group.
+
+        rsl-rl builds ``resolve_optimizer(name)(params, lr=float)``; a float lr would need a host sync per
+        mini-batch to adapt. Other optimizers keep rsl-rl's instance and a host-side float lr.
+        """
+        old = self.optimizer
+        kind = type(old)
+        if kind not in (torch.optim.Adam, torch.optim.AdamW):
+            if capturable:
+                raise ValueError("cuda_graph_update needs optimizer 'adam' or 'adamw'")
+            return
+        params = [p for g in old.param_groups for p in g["params"]]
+        lr = torch.tensor(self.__dict__["_lr_init"], dtype=torch.float32, device=self.device)
+        kwargs = {k: old.defaults[k] for k in ("betas", "eps", "weight_decay", "amsgrad") if k in old.defaults}
+        self.optimizer = kind(params, lr=lr, fused=True, capturable=capturable, **kwargs)
+        self.__dict__["_lr"] = lr
+
+    def _bind_learning_rate(self) -> None:
+        """After ``optimizer.load_state_dict`` (which installs the saved lr), share one lr tensor again."""
+        lr = self.__dict__.get("_lr")
+        if lr is None:
+            return
+        loaded = self.optimizer.param_groups[0]["lr"]
+        with torch.no_grad():
+            lr.copy_(torch.as_tensor(loaded, dtype=lr.dtype))
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        # the saved param groups carry the saving run's fused/capturable flags; keep this instance's
+        flags = {k: v for k, v in self.optimizer.param_groups[0].items() if k in ("fused", "capturable", "foreach")}
+        out = super().load(loaded_dict, load_cfg, strict)
+        for group in self.optimizer.param_groups:
+            group.update(flags)
+        self._bind_learning_rate()
+        return out
+
+    # ------------------------------------------------------------------------------------------------------
+    # CUDA-graph capture of the mini-batch step
+    def _check_capturable(self) -> None:
+        reasons = []
+        if torch.device(self.device).type != "cuda":
+            reasons.append(f"device {self.device} is not CUDA")
+        if self.actor.is_recurrent or self.critic.is_recurrent:
+            reasons.append("recurrent models")
+        if self.rnd:
+            reasons.append("RND")
+        if self.symmetry:
+            reasons.append("symmetry augmentation")
+        if self.is_multi_gpu:
+            reasons.append("multi-GPU")
+        if reasons:
+            raise ValueError(f"cuda_graph_update is not supported with: {', '.join(reasons)}")
+
+    def _captured_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """Replay one captured mini-batch step on static copies of the batch (captured on first use).
+
+        The first mini-batches run eagerly on a side stream (warm-up, as torch.cuda.graphs requires); the next is
+        copied into static buffers and captured, and every later one is copied in and replayed. If capture
+        fails, a warning names the cause and the update stays eager.
+        """
+        if self._graph is None:
+            if self._graph_warmup > 0:
+                self._graph_warmup -= 1
+                side = torch.cuda.Stream(self.device)
+                side.wait_stream(torch.cuda.current_stream(self.device))
+                with torch.cuda.stream(side):
+                    out = self._mini_batch_step(batch)
+                torch.cuda.current_stream(self.device).wait_stream(side)
+                return out
+            self._static_batch = _clone_batch(batch)
+            self.optimizer.zero_grad(set_to_none=True)
+            graph = torch.cuda.CUDAGraph()
+            try:
+                with torch.cuda.graph(graph):
+                    self._static_out = self._mini_batch_step(self._static_batch)
+            except RuntimeError as e:
+                warnings.warn(f"FaultPPO: CUDA-graph capture of the update failed ({e}); updating eagerly")
+                self.cuda_graph_update = False
+                self.optimizer.zero_grad(set_to_none=True)
+                return self._mini_batch_step(batch)
+            self._graph = graph
+        else:
+            _copy_batch(self._static_batch, batch)
+        self._graph.replay()
+        return {k: v.clone() for k, v in self._static_out.items()}
+
+    def update(self) -> dict[str, float]:
+        """Run optimization epochs over stored batches and return mean losses (+ aux losses and metrics).
+
+        The mini-batch steps queue on the device without a host sync (losses and the adaptive learning rate stay
+        tensors); the loss means come to the host once, at the end.
+        """
         if self.actor.is_recurrent or self.critic.is_recurrent:
             generator = self.storage.recurrent_mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
         else:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
-
-        # Iterate over mini-batches
+        sums: dict[str, torch.Tensor] = {}
         for batch in generator:
-            original_batch_size = batch.observations.batch_size[0]
-
-            # Check if we should normalize advantages per mini-batch
-            if self.normalize_advantage_per_mini_batch:
-                with torch.no_grad():
-                    batch.advantages = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)  # type: ignore
-
-            # Perform symmetric augmentation if enabled
-            if self.symmetry:
-                self.symmetry.augment_batch(batch, original_batch_size)
-
-            # Optionally use mixed precision for the forward pass and loss computation
-            with torch.amp.autocast(  # type: ignore
-                device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
-            ):
-                # Recompute actions log prob and entropy for current batch of transitions
-                self.actor(
-                    batch.observations,
-                    masks=batch.masks,
-                    hidden_state=batch.hidden_states[0],
-                    stochastic_output=True,
-                )
-                actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
-                values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
-                # Note: We only keep the following tensors for the original samples in case of symmetry augmentation
-                distribution_params = tuple(p[:original_batch_size] for p in self.actor.output_distribution_params)
-                entropy = self.actor.output_entropy[:original_batch_size]
-
-                # Compute KL divergence and adapt the learning rate
-                if self.desired_kl is not None and self.schedule == "adaptive":
-                    with torch.inference_mode():
-                        kl = self.actor.get_kl_divergence(batch.old_distribution_params, distribution_params)  # type: ignore
-                        kl_mean = torch.mean(kl)
-
-                        # Reduce the KL divergence across all GPUs
-                        if self.is_multi_gpu:
-                            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
-                            kl_mean /= self.gpu_world_size
-
-                        # Update the learning rate only on the main process
-                        if self.gpu_global_rank == 0:
-                            if kl_mean > self.desired_kl * 2.0:
-                                self.learning_rate = max(1e-5, self.learning_rate / 1.5)
-                            elif kl_mean < self.desired_kl / 2.0 and kl_mean > 0.0:
-                                self.learning_rate = min(1e-2, self.learning_rate * 1.5)
-
-                        # Update the learning rate for all GPUs
-                        if self.is_multi_gpu:
-                            lr_tensor = torch.tensor(self.learning_rate, device=self.device)
-                            torch.distributed.broadcast(lr_tensor, src=0)
-                            self.learning_rate = lr_tensor.item()
-
-                        # Update the learning rate for all parameter groups
-                        for param_group in self.optimizer.param_groups:
-                            param_group["lr"] = self.learning_rate
-
-                # Surrogate loss
-                ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
-                surrogate = -torch.squeeze(batch.advantages) * ratio  # type: ignore
-                surrogate_clipped = -torch.squeeze(batch.advantages) * torch.clamp(  # type: ignore
-                    ratio, 1.0 - self.clip_param, 1.0 + self.clip_param
-                )
-                surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
-
-                # Value function loss
-                if self.use_clipped_value_loss:
-                    value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
-                    value_losses = (values - batch.returns).pow(2)
-                    value_losses_clipped = (value_clipped - batch.returns).pow(2)
-                    value_loss = torch.max(value_losses, value_losses_clipped).mean()
-                else:
-                    value_loss = (batch.returns - values).pow(2).mean()
-
-                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
-
-                # Auxiliary losses of the actor (velocity estimator, fault classifier, gate losses)
-                aux_losses: dict[str, torch.Tensor] = {}
-                if self.has_aux:
-                    aux_obs = batch.observations[:original_batch_size] if batch.masks is None else batch.observations
-                    aux_losses = self.actor.aux_losses(aux_obs, masks=batch.masks)  # type: ignore[operator]
-                    for name, aux_loss in aux_losses.items():
-                        coef = self._aux_coef(name)
-                        if coef != 0.0:
-                            loss = loss + coef * aux_loss
-
-                # RND loss
-                rnd_loss = self.rnd.compute_loss(batch.observations[:original_batch_size]) if self.rnd else None  # type: ignore
-
-                # Symmetry loss
-                if self.symmetry:
-                    symmetry_loss = self.symmetry.compute_loss(self.actor, batch, original_batch_size)
-                    if self.symmetry.use_mirror_loss:
-                        loss = loss + self.symmetry.mirror_loss_coeff * symmetry_loss
-
-            # Compute the gradients for PPO
-            self.optimizer.zero_grad()
-            loss.backward()
-            # Compute the gradients for RND
-            if self.rnd:
-                self.rnd.optimizer.zero_grad()
-                rnd_loss.backward()
-
-            # Collect gradients from all GPUs
-            if self.is_multi_gpu:
-                self.reduce_parameters()
-
-            # Apply the gradients for PPO
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-            nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-            self.optimizer.step()
-            # Apply the gradients for RND
-            if self.rnd:
-                self.rnd.optimizer.step()
-
-            # Store the losses
-            mean_value_loss += value_loss.item()
-            mean_surrogate_loss += surrogate_loss.item()
-            mean_entropy += entropy.mean().item()
-            for name, aux_loss in aux_losses.items():
-                mean_aux[name] = mean_aux.get(name, 0.0) + aux_loss.item()
-            # RND loss
-            if mean_rnd_loss is not None:
-                mean_rnd_loss += rnd_loss.item()
-            # Symmetry loss
-            if mean_symmetry_loss is not None:
-                mean_symmetry_loss += symmetry_loss.item()
+            step = self._captured_step(batch) if self.cuda_graph_update else self._mini_batch_step(batch)
+            for name, value in step.items():
+                sums[name] = sums[name] + value if name in sums else value.clone()
+        num_updates = self.num_learning_epochs * self.num_mini_batches
+        names = list(sums)
+        means = (torch.stack([sums[n].float() for n in names]) / num_updates).tolist() if names else []
+        loss_dict = dict(zip(names, means))
 
         # Update the normalizers
         obs = self.storage.observations.flatten(0, 1)
@@ -239,29 +342,6 @@ class FaultPPO(PPO):
         self.critic.update_normalization(obs)  # type: ignore
         if self.rnd:
             self.rnd.update_normalization(obs)  # type: ignore
-
-        # Divide the losses by the number of updates
-        num_updates = self.num_learning_epochs * self.num_mini_batches
-        mean_value_loss /= num_updates
-        mean_surrogate_loss /= num_updates
-        mean_entropy /= num_updates
-        if mean_rnd_loss is not None:
-            mean_rnd_loss /= num_updates
-        if mean_symmetry_loss is not None:
-            mean_symmetry_loss /= num_updates
-
-        # Construct the loss dictionary
-        loss_dict = {
-            "value": mean_value_loss,
-            "surrogate": mean_surrogate_loss,
-            "entropy": mean_entropy,
-        }
-        if self.rnd:
-            loss_dict["rnd"] = mean_rnd_loss
-        if self.symmetry:
-            loss_dict["symmetry"] = mean_symmetry_loss
-        for name, total in mean_aux.items():
-            loss_dict[name] = total / num_updates
 
         # Metrics of the auxiliary networks and the experts on the whole rollout
         metrics_fn = getattr(self._raw_actor, "aux_metrics", None)
@@ -277,3 +357,22 @@ class FaultPPO(PPO):
         self.storage.clear()
 
         return loss_dict
+
+
+_BATCH_TENSORS = ("actions", "values", "advantages", "returns", "old_actions_log_prob")
+
+
+def _clone_batch(batch: RolloutStorage.Batch) -> RolloutStorage.Batch:
+    return RolloutStorage.Batch(
+        observations=batch.observations.clone(),
+        **{k: getattr(batch, k).clone() for k in _BATCH_TENSORS},
+        old_distribution_params=tuple(p.clone() for p in batch.old_distribution_params),
+    )
+
+
+def _copy_batch(dst: RolloutStorage.Batch, src: RolloutStorage.Batch) -> None:
+    dst.observations.update_(src.observations)
+    for k in _BATCH_TENSORS:
+        getattr(dst, k).copy_(getattr(src, k))
+    for d, s in zip(dst.old_distribution_params, src.old_distribution_params):
+        d.copy_(s)
