@@ -44,4 +44,5 @@ step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_
   --iterations 4 --cuda-graph --out "$OUT/train_graph_ppograph.json" algorithm.cuda_graph_update=true
 step train_eager 120 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 3 \
   --out "$OUT/train_eager.json"
+cp "$OUT"/*.json /tmp/suite/ 2>/dev/null
 echo "== suite done at $(date +%T)"

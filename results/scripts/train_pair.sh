@@ -8,7 +8,8 @@
 # Both processes share the GPU for the whole budget, so each gets about half of it: the comparison is at
 # equal wall clock and (nearly) equal env steps. GRAPH=true|false sets the env's CUDA-graph capture
 # (default: true only if /tmp/suite/equiv_norandom.json, written by gpu_perf_suite.sh, shows the captured
-# step matching the eager one).
+# step matching the eager one); PPO_GRAPH=true|false likewise sets the captured PPO update (default: true
+# only if /tmp/suite/ppo_graph.json's losses match /tmp/suite/ppo_sparse.json's).
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 MINUTES=${MINUTES:-8}
@@ -28,20 +29,34 @@ print("true" if ok else "false")
 EOF
 )
 fi
-echo "env.cuda_graph=$GRAPH minutes=$MINUTES"
+if [[ -z ${PPO_GRAPH:-} ]]; then  # the captured PPO update only if its losses matched the eager update's
+  PPO_GRAPH=$(python - <<'EOF'
+import json, pathlib
+a, b = pathlib.Path("/tmp/suite/ppo_sparse.json"), pathlib.Path("/tmp/suite/ppo_graph.json")
+ok = False
+if a.exists() and b.exists():
+    ra, rb = json.loads(a.read_text())["results"], json.loads(b.read_text())["results"]
+    ok = len(ra) == len(rb) and all(
+        abs(x["loss"][k] - y["loss"][k]) <= 1e-3 * max(1.0, abs(x["loss"][k]))
+        for x, y in zip(ra, rb) for k in ("value", "surrogate", "entropy"))
+print("true" if ok else "false")
+EOF
+)
+fi
+echo "env.cuda_graph=$GRAPH algorithm.cuda_graph_update=$PPO_GRAPH minutes=$MINUTES"
 pids=()
 if [[ -n ${RESUME:-} ]]; then
   for run in $RESUME; do
     name=$(basename "$run")
     python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" "task.env.cuda_graph=$GRAPH" \
-      >"$OUT/train_$name.log" 2>&1 &
+      "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$name.log" 2>&1 &
     pids+=($!)
   done
 else
   for agent in $AGENTS; do
     python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations 20000 \
       --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
-      >"$OUT/train_$agent.log" 2>&1 &
+      "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
   done
 fi
