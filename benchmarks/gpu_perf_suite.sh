@@ -44,5 +44,11 @@ step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_
   --iterations 4 --cuda-graph --out "$OUT/train_graph_ppograph.json" algorithm.cuda_graph_update=true
 step train_eager 120 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 3 \
   --out "$OUT/train_eager.json"
+# contact/constraint buffer sizes: the same physics unless a world overflows (the bench's overflow check raises)
+for cfg in "48 160" "48 128" "32 128"; do
+  set -- $cfg
+  step "sweep_ncon$1_njmax$2" 75 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
+    --warmup 20 --out "$OUT/sweep_ncon$1_njmax$2.json" env.cuda_graph=true "sim.nconmax=$1" "sim.njmax=$2"
+done
 cp "$OUT"/*.json /tmp/suite/ 2>/dev/null
 echo "== suite done at $(date +%T)"
