@@ -105,12 +105,33 @@ def test_nonfinite_world_is_reset_and_counted(flat_env):
     assert float(extras["log"]["Sim/nonfinite_resets_total"]) >= 1
 
 
+def test_runaway_world_is_reset_and_counted(flat_env):
+    env = flat_env
+    before = env.runaway_count.clone()
+    env.sim.qvel[5, 2] = 500.0  # finite but absurd: the base shoots up at 500 m/s
+    obs, rew, dones, extras = env.step(torch.zeros(8, 12))
+    assert bool(dones[5]) and int(env.episode_length_buf[5]) == 0
+    assert float(rew[5]) == 0.0 and env.sim.qvel[5].abs().max() < env.sim_cfg.max_qvel
+    assert int(env.runaway_count - before) == 1
+    assert float(extras["log"]["Sim/runaway_resets_total"]) >= 1
+
+
 @pytest.mark.parametrize("override, needle", [({"sim.nconmax": 1}, "nconmax"), ({"sim.njmax": 14}, "NEFC")])
 def test_buffer_overflow_raises_clear_error(override, needle):
-    env = make_env("go2_flat", 2, "cpu", **override, **{"env.overflow_check_interval": 1})
+    env = make_env("go2_flat", 2, "cpu", **override, **{"env.overflow_check_interval": 1, "sim.on_overflow": "raise"})
     with pytest.raises(SimulationOverflowError, match=needle):
         for _ in range(40):  # the robot lands after about 0.3 s
             env.step(torch.zeros(2, 12))
+
+
+def test_buffer_overflow_resets_the_world_by_default():
+    env = make_env("go2_flat", 2, "cpu", **{"sim.njmax": 14, "env.overflow_check_interval": 1})
+    resets = 0
+    for _ in range(40):  # no SimulationOverflowError: the overflowing worlds are reset instead
+        _, rew, dones, extras = env.step(torch.zeros(2, 12))
+        resets += int(dones.sum())
+    assert int(env.overflow_count) > 0 and resets >= int(env.overflow_count)
+    assert float(extras["log"]["Sim/overflow_resets_total"]) == float(env.overflow_count)
 
 
 def test_stock_rsl_rl_runner_trains_two_iterations(tmp_path):

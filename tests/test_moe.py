@@ -267,6 +267,23 @@ def test_moe_distribution_kl_active_dims() -> None:
     assert torch.allclose(kl, torch.tensor([3 * per_dim, 1 * per_dim]))
 
 
+def test_moe_distribution_samples_have_the_expert_std() -> None:
+    torch.manual_seed(3)
+    mask = torch.tensor([[1.0, 1.0, 1.0], [1.0, 0.0, 0.0]])
+    d = MoEGaussianDistribution(3, num_experts=2, init_std=0.5, active_mask=mask)
+    with torch.no_grad():
+        d.std_param[1] = 2.0
+    n = 20000
+    expert = torch.arange(n) % 2
+    mean = torch.tensor([0.3, -0.2, 0.1]).expand(n, 3) * mask[expert]
+    d.update(mean, expert)
+    x = d.sample()
+    assert torch.allclose(x[expert == 0].mean(0), torch.tensor([0.3, -0.2, 0.1]), atol=0.02)
+    assert torch.allclose(x[expert == 0].std(0), torch.full((3,), 0.5), rtol=0.03)
+    assert x[expert == 1, 0].std().item() == pytest.approx(2.0, rel=0.03)
+    assert torch.equal(x[expert == 1, 1:], torch.zeros(n // 2, 2))  # inactive dims stay 0
+
+
 def test_gated_moe_load_balance_and_topk(obs: TensorDict) -> None:
     torch.manual_seed(9)
     k = 4

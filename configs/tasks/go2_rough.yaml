@@ -6,13 +6,15 @@ sim:
   physics_dt: 0.005          # reference.md §1: 200 Hz physics
   decimation: 4              # 50 Hz policy
   nconmax: 48                # contacts per world (pool = nconmax x worlds)
-  njmax: 256                 # constraint rows per world (pyramidal cone: 4 rows per condim-3 contact + 12 joint-friction rows)
+  njmax: 512                 # rows per world: a fallen robot on the heightfield reaches >256 (up to 4 contacts per sphere-hfield pair, 4 rows each; measured, docs/benchmarks.md)
   solver_iterations: 10
   ls_iterations: 20
   cone: pyramidal
   integrator: implicitfast
   impratio: 1.0
   use_cuda_graph: true
+  max_qvel: 100.0            # m/s | rad/s: a world above it is reset (a contact blow-up launches the robot before NaN)
+  on_overflow: reset         # reset | raise: a world that dropped contacts/constraints is reset and counted
 
 terrain:
   kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)

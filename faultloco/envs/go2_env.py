@@ -180,6 +180,9 @@ class FaultLocoEnv(VecEnv):
         self.ext_torque_b = torch.zeros(n, 3, device=dev)
         self.feet = FootTimers(n, 4, dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
+        self.runaway_count = torch.zeros((), dtype=torch.long, device=dev)
+        self.overflow_count = torch.zeros((), dtype=torch.long, device=dev)
+        self._reset_overflow = self.sim_cfg.on_overflow == "reset"
         self._gravity_w = torch.tensor([0.0, 0.0, -1.0], device=dev).expand(n, 3)
         self.extras: dict = {"log": {}}
         ix = self.index
@@ -248,6 +251,9 @@ class FaultLocoEnv(VecEnv):
         """Everything after the physics as pure device work (no host sync, no per-step Python state)."""
         self.extras = {"log": {}}
         nonfinite = self.sim.nonfinite_worlds()
+        runaway = self.sim.runaway_worlds() & ~nonfinite
+        overflowed = self.sim.overflowed_worlds() if self._reset_overflow else torch.zeros_like(nonfinite)
+        untrusted = nonfinite | runaway | overflowed
         self._sanitize(nonfinite)
         self.sim.refresh()
         self.episode_length += 1
@@ -257,15 +263,22 @@ class FaultLocoEnv(VecEnv):
         self.commands.update(self.episode_length)
 
         terminated, term_log = self.terminations.compute(self.state)
-        terminated = terminated | nonfinite
+        terminated = terminated | untrusted
         time_outs = time_out(self.episode_length, self.max_episode_length)
         dones = terminated | time_outs
         rewards = self.rewards.compute(self.state)
-        rewards = torch.where(nonfinite, torch.zeros_like(rewards), rewards)
+        rewards = torch.where(untrusted, torch.zeros_like(rewards), rewards)
 
         self._reset_envs(dones, term_log)
+        if self._reset_overflow:
+            self.sim.clear_overflow(overflowed)
         self.nonfinite_count += nonfinite.sum()
-        self.extras["log"]["Sim/nonfinite_resets_total"] = self.nonfinite_count.float()
+        self.runaway_count += runaway.sum()
+        self.overflow_count += overflowed.sum()
+        log = self.extras["log"]
+        log["Sim/nonfinite_resets_total"] = self.nonfinite_count.float()
+        log["Sim/runaway_resets_total"] = self.runaway_count.float()
+        log["Sim/overflow_resets_total"] = self.overflow_count.float()
         self._apply_pushes()
         self.sim.refresh()
         self._update_state(advance_timers=False)

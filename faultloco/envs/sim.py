@@ -41,6 +41,11 @@ _FATAL_OVERFLOW = {
 }
 
 
+_FATAL_MASK = 0
+for _bit in _FATAL_OVERFLOW.values():
+    _FATAL_MASK |= _bit
+
+
 class SimulationOverflowError(RuntimeError):
     """Raised when MuJoCo-Warp dropped contacts or constraints: the physics of those worlds is wrong."""
 
@@ -59,6 +64,12 @@ class SimCfg:
     integrator: str = "implicitfast"
     impratio: float = 1.0
     use_cuda_graph: bool = True
+    # A world whose step is not to be trusted is reset, gets zero reward and is counted in the env's log:
+    # non-finite state, any |qvel| above max_qvel (m/s or rad/s: 3x the Go2's joint speed limit; a contact
+    # blow-up launches the robot before it turns NaN), or (on_overflow: reset) a dropped contact/constraint.
+    # on_overflow: raise stops the run at the next overflow check instead.
+    max_qvel: float = 100.0
+    on_overflow: str = "reset"
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -72,7 +83,12 @@ class SimCfg:
         unknown = set(cfg) - known
         if unknown:
             raise ValueError(f"unknown key(s) in sim config: {sorted(unknown)}; valid keys: {sorted(known)}")
-        return cls(**cfg)
+        out = cls(**cfg)
+        if out.on_overflow not in ("reset", "raise"):
+            raise ValueError(f"sim.on_overflow must be 'reset' or 'raise', got {out.on_overflow!r}")
+        if not out.max_qvel > 0:
+            raise ValueError(f"sim.max_qvel must be positive, got {out.max_qvel!r}")
+        return out
 
 
 @dataclass
@@ -112,10 +128,7 @@ class Simulation:
             self.model = mjw.put_model(mjm, batch_sizes=batch)
             self.model.opt.iterations = cfg.solver_iterations
             self.model.opt.ls_iterations = cfg.ls_iterations
-            fatal = 0
-            for bit in _FATAL_OVERFLOW.values():
-                fatal |= bit
-            self.model.opt.warn_overflow = fatal  # solver-iteration caps are routine; do not print them
+            self.model.opt.warn_overflow = _FATAL_MASK  # solver-iteration caps are routine; do not print them
             mjd = mujoco.MjData(mjm)
             if mjm.nkey > 0:
                 mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
@@ -325,14 +338,27 @@ class Simulation:
         """Bool [N]: worlds whose state is NaN/inf (they must be reset, never left to poison the batch)."""
         return ~(torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1))
 
+    def runaway_worlds(self) -> torch.Tensor:
+        """Bool [N]: finite worlds with some |qvel| > cfg.max_qvel (a blow-up in progress)."""
+        return (self.qvel.abs() > self.cfg.max_qvel).any(-1)
+
+    def overflowed_worlds(self) -> torch.Tensor:
+        """Bool [N]: worlds that dropped contacts/constraints since their flags were last cleared."""
+        return (self.overflow & _FATAL_MASK) != 0
+
+    def clear_overflow(self, mask: torch.Tensor) -> None:
+        """Clear the overflow flags of the masked worlds (they are being reset). No host sync."""
+        self.overflow.masked_fill_(mask, 0)
+
     def check_overflow(self) -> None:
-        """Raise if any world overflowed a contact/constraint buffer since the last check (one host sync)."""
+        """Raise if any world overflowed a contact/constraint buffer since the last check (one host sync).
+
+        With ``on_overflow: reset`` the env resets such worlds every step and clears their flags, so this only
+        fires for overflows in the current step's physics that the env has not handled yet (never, in practice).
+        """
         flags = self.overflow.clone()
         self.overflow.zero_()
-        fatal = 0
-        for bit in _FATAL_OVERFLOW.values():
-            fatal |= bit
-        bad = (flags & fatal) != 0
+        bad = (flags & _FATAL_MASK) != 0
         if bool(bad.any()):
             worlds = torch.nonzero(bad).flatten()[:8].tolist()
             bits = int(np.bitwise_or.reduce(flags[bad].cpu().numpy()))

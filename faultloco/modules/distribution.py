@@ -86,7 +86,15 @@ class MoEGaussianDistribution(GaussianDistribution):
         self._distribution = Normal(mlp_output, std)
 
     def sample(self) -> torch.Tensor:
-        return self._distribution.sample() * self._mask  # type: ignore[union-attr]
+        """A draw of N(mean, std) on the active dims (0 elsewhere).
+
+        Written as ``mean + std * eps`` rather than ``Normal.sample()``: ``torch.normal(mean, std)`` checks
+        ``std >= 0`` with a host sync (once per rollout step, and it makes the update uncapturable in a CUDA
+        graph); ``std`` is a clamp of positive bounds, so the check is moot.
+        """
+        with torch.no_grad():
+            eps = torch.randn_like(self._mean)  # type: ignore[arg-type]
+            return (self._mean + self._std * eps) * self._mask  # type: ignore[operator]
 
     @property
     def mean(self) -> torch.Tensor:
