@@ -39,7 +39,7 @@ env:
   spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
   overflow_check_interval: 100
   # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps.
-  # Off until benchmarks/graph_equivalence.py has confirmed the split capture on a GPU (docs/benchmarks.md).
+  # Off: benchmarks/graph_equivalence.py found the replay departing from the eager step on an H200 (docs/benchmarks.md).
   cuda_graph: false
   seed: 42
 

@@ -4,7 +4,8 @@ One policy step (docs/architecture.md):
 
     actions -> noise, clip, EMA, scale -> joint targets (locked joints: their brake targets)
       -> captured graph: decimation x (actuator kernel; mjw.step; contact peaks)
-      -> non-finite worlds flagged -> kinematics refresh -> StepState (contacts, timers, terrain heights)
+      -> untrusted worlds flagged (non-finite, |qvel| > sim.max_qvel, overflowed) -> kinematics refresh
+      -> StepState (contacts, timers, terrain heights)
       -> fault onsets, commands -> terminations -> rewards -> reset done worlds (curriculum, faults,
          randomization, commands) -> pushes -> observation groups (TensorDict)
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Train MoE Large and MLP Large side by side on one GPU with the same budget (wall clock, envs, seed), then
-# copy each run directory (configs, run.json, tensorboard events, latest checkpoint) under $OUT/runs.
+# pack each run directory (configs, run.json, tensorboard events, latest checkpoint) into $OUT/runs.tgz.
 #
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
@@ -62,14 +62,15 @@ else
 fi
 for pid in "${pids[@]}"; do wait "$pid"; echo "train pid $pid: rc $?"; done
 for log in "$OUT"/train_*.log; do echo "== $log"; grep -v "^\s*$" "$log" | tail -n 6; done
-mkdir -p "$OUT/runs"
+# one tarball (the machine returns only so many files): configs, run.json, events, the latest checkpoint
+stage=$(mktemp -d)
 for run in "$RUNS"/*/*/; do
-  name=$(basename "$run")
-  dest="$OUT/runs/$name"
+  run=${run%/}
+  dest="$stage/$(basename "$run")"
   mkdir -p "$dest"
-  cp "$run"/*.yaml "$run"/*.json "$dest"/ 2>/dev/null
-  find "$run" -maxdepth 1 -name "events.out*" -exec cp {} "$dest"/ \;
-  latest=$(ls "$run"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1 &/' | sort -n | tail -n 1 | cut -d' ' -f2)
+  find "$run" -maxdepth 1 -type f ! -name 'model_*.pt' -exec cp {} "$dest"/ \;
+  latest=$(find "$run" -maxdepth 1 -name 'model_*.pt' | sort -V | tail -n 1)
   [[ -n $latest ]] && cp "$latest" "$dest"/
 done
-du -sh "$OUT/runs"/*
+tar czf "$OUT/runs.tgz" -C "$stage" .
+tar tzvf "$OUT/runs.tgz"
