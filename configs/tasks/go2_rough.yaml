@@ -9,6 +9,7 @@ sim:
   njmax: 512                 # rows per world: a fallen robot on the heightfield reaches >256 (up to 4 contacts per sphere-hfield pair, 4 rows each; measured, docs/benchmarks.md)
   solver_iterations: 10
   ls_iterations: 20
+  ccd_iterations: 35         # GJK/EPA iterations of the sphere-heightfield collisions
   cone: pyramidal
   integrator: implicitfast
   impratio: 1.0

@@ -60,6 +60,7 @@ class SimCfg:
     njmax: int = 160
     solver_iterations: int = 10
     ls_iterations: int = 20
+    ccd_iterations: int = 35  # GJK/EPA iterations of convex and heightfield collisions (MuJoCo's default)
     cone: str = "pyramidal"
     integrator: str = "implicitfast"
     impratio: float = 1.0
@@ -164,6 +165,7 @@ class Simulation:
         mjm.opt.impratio = cfg.impratio
         mjm.opt.iterations = cfg.solver_iterations
         mjm.opt.ls_iterations = cfg.ls_iterations
+        mjm.opt.ccd_iterations = cfg.ccd_iterations
         # The actuator kernel clips torques itself (a locked-joint brake may exceed the motor's rating).
         mjm.actuator_ctrllimited[:] = 0
 
