@@ -65,7 +65,8 @@ def main() -> None:
         previous["contacts"] = {w: world_contacts(env, w) for w in range(args.num_envs)}
         env.step(args.action_std * torch.randn(args.num_envs, 12, device=env.device, generator=gen))
     print(f"runaway resets: {int(env.runaway_count)}, non-finite: {int(env.nonfinite_count)}, "
-          f"overflow: {int(env.overflow_count)} in {args.steps * args.num_envs} env steps")
+          f"overflow: {int(env.overflow_count)}, deep contacts dropped: {int(env.sim.dropped_contacts.sum())} "
+          f"in {args.steps * args.num_envs} env steps")
 
 
 if __name__ == "__main__":

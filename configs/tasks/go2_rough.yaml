@@ -16,6 +16,7 @@ sim:
   use_cuda_graph: true
   max_qvel: 100.0            # m/s | rad/s: a world above it is reset (a contact blow-up launches the robot before NaN)
   on_overflow: reset         # reset | raise: a world that dropped contacts/constraints is reset and counted
+  max_contact_depth: 0.1     # m: deeper contacts are bogus (MuJoCo-Warp hfield collision) and dropped; null: off
 
 terrain:
   kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)

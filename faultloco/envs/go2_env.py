@@ -280,6 +280,7 @@ class FaultLocoEnv(VecEnv):
         log["Sim/nonfinite_resets_total"] = self.nonfinite_count.float()
         log["Sim/runaway_resets_total"] = self.runaway_count.float()
         log["Sim/overflow_resets_total"] = self.overflow_count.float()
+        log["Sim/dropped_deep_contacts_total"] = self.sim.dropped_contacts.sum().float()
         self._apply_pushes()
         self.sim.refresh()
         self._update_state(advance_timers=False)

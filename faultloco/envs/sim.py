@@ -24,6 +24,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from faultloco.envs import contact_filter
 from faultloco.envs.actuator import MAX_DELAY, contact_peak_kernel, pd_dc_motor_kernel
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
@@ -71,6 +72,9 @@ class SimCfg:
     # on_overflow: raise stops the run at the next overflow check instead.
     max_qvel: float = 100.0
     on_overflow: str = "reset"
+    # Contacts deeper than this (m) are dropped before the solver sees them: MuJoCo-Warp's heightfield collision
+    # sometimes reports metres of penetration for a resting foot (faultloco/envs/contact_filter.py). null: off.
+    max_contact_depth: float | None = None
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -89,6 +93,8 @@ class SimCfg:
             raise ValueError(f"sim.on_overflow must be 'reset' or 'raise', got {out.on_overflow!r}")
         if not out.max_qvel > 0:
             raise ValueError(f"sim.max_qvel must be positive, got {out.max_qvel!r}")
+        if out.max_contact_depth is not None and not out.max_contact_depth > 0:
+            raise ValueError(f"sim.max_contact_depth must be positive or null, got {out.max_contact_depth!r}")
         return out
 
 
@@ -139,6 +145,9 @@ class Simulation:
             )
             self._make_actuator_arrays(actuators)
             self._make_contact_arrays(contact_bodies)
+            self._dropped_contacts = wp.zeros(num_worlds, dtype=int)
+            if cfg.max_contact_depth is not None:
+                contact_filter.install(self.data, cfg.max_contact_depth, self._dropped_contacts)
         self._make_views()
         self._step_graph = None
         self._refresh_graph = None
@@ -218,6 +227,7 @@ class Simulation:
         self.torque_history = t(self._torque_history)
         self.applied_torque = t(self._applied)
         # contacts
+        self.dropped_contacts = t(self._dropped_contacts)  # per world, since construction (contact filter)
         self.peak_contact_force = t(self._peak_force)
         self.contact_force = t(self._last_force)
         # per-world model fields (only those listed in cfg.batched_fields have a world dimension)
