@@ -10,7 +10,7 @@ One policy step (docs/architecture.md):
          randomization, commands) -> pushes -> observation groups (TensorDict)
 
 Everything per step is batched torch or Warp on the env's device, with no host sync; the only sync is the
-overflow check every ``env.overflow_check_interval`` steps.
+overflow check every ``env.overflow_check_interval`` steps with ``sim.on_overflow: raise``.
 """
 
 from __future__ import annotations
@@ -240,7 +240,9 @@ class FaultLocoEnv(VecEnv):
             if self._use_env_graph and self._eager_steps >= 2:
                 self._capture_step()
         self.common_step_counter += 1
-        if self.overflow_check_interval > 0 and self.common_step_counter % self.overflow_check_interval == 0:
+        # on_overflow: reset handles overflowed worlds inside the step; only "raise" needs this host sync
+        if (not self._reset_overflow and self.overflow_check_interval > 0
+                and self.common_step_counter % self.overflow_check_interval == 0):
             self.sim.check_overflow()
         return obs, rewards, dones, extras
 

@@ -365,8 +365,7 @@ class Simulation:
     def check_overflow(self) -> None:
         """Raise if any world overflowed a contact/constraint buffer since the last check (one host sync).
 
-        With ``on_overflow: reset`` the env resets such worlds every step and clears their flags, so this only
-        fires for overflows in the current step's physics that the env has not handled yet (never, in practice).
+        The env calls it only with ``on_overflow: raise``; with ``reset`` it resets such worlds every step.
         """
         flags = self.overflow.clone()
         self.overflow.zero_()

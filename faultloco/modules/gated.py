@@ -140,19 +140,19 @@ class GatedMoEActor(MoEActor):
             return self.gate_probs(obs).argmax(-1).reshape(-1)
 
     @torch.no_grad()
-    def aux_metrics(self, obs: TensorDict) -> dict[str, float]:
-        m = super().aux_metrics(obs)
-        m.pop("Aux/routing_acc", None)
+    def aux_metric_tensors(self, obs: TensorDict) -> dict[str, torch.Tensor]:
+        t = super().aux_metric_tensors(obs)
+        t.pop("Aux/routing_acc", None)
         probs = self.gate_probs(obs).reshape(-1, self.num_experts)
         mean_p = probs.mean(0)
         for k in range(self.num_experts):
-            m[f"MoE/gate_mean_{k}"] = float(mean_p[k])
-        m["MoE/gate_entropy"] = float(self.gate_entropy(probs))
+            t[f"MoE/gate_mean_{k}"] = mean_p[k]
+        t["MoE/gate_entropy"] = self.gate_entropy(probs)
         if self.expert_group in obs.keys():
             # how often the top-1 expert agrees with the fault expert label (specialisation)
             label = obs[self.expert_group].reshape(-1).long()
-            m["MoE/gate_label_agreement"] = float((probs.argmax(-1) == label).float().mean())
-        return m
+            t["MoE/gate_label_agreement"] = (probs.argmax(-1) == label).float().mean()
+        return t
 
     # -- export ---------------------------------------------------------------------------------------------
     def as_jit(self) -> nn.Module:

@@ -584,8 +584,19 @@ class MoEActor(_MoEBase):
     def aux_metrics(self, obs: TensorDict) -> dict[str, float]:
         """Classifier accuracy, velocity RMSE, classifier-routing accuracy, per-expert counts and action std.
 
-        Computed as device tensors and fetched in one transfer (one host sync per update, not one per metric).
+        Computed as device tensors (:meth:`aux_metric_tensors`) and fetched in one transfer: one host sync per
+        update, not one per metric.
         """
+        t = self.aux_metric_tensors(obs)
+        values = torch.stack([v.float() for v in t.values()]).tolist() if t else []
+        m: dict[str, float] = dict(zip(t, values))
+        for name, p in self.schedule_probs().items():
+            m[f"MoE/p_{name}"] = p
+        return m
+
+    @torch.no_grad()
+    def aux_metric_tensors(self, obs: TensorDict) -> dict[str, torch.Tensor]:
+        """The metrics of :meth:`aux_metrics` as 0-d device tensors (subclasses add theirs here)."""
         t: dict[str, torch.Tensor] = {}
         if self.estimator is not None and self.vel_label_group in obs.keys():
             err = self.estimate_velocity(obs) - obs[self.vel_label_group]
@@ -603,11 +614,7 @@ class MoEActor(_MoEBase):
         for k in range(self.num_experts):
             t[f"MoE/expert_{k}_count"] = counts[k]
             t[f"MoE/expert_{k}_std"] = stds[k]
-        values = torch.stack([v.float() for v in t.values()]).tolist()
-        m: dict[str, float] = dict(zip(t, values))
-        for name, p in self.schedule_probs().items():
-            m[f"MoE/p_{name}"] = p
-        return m
+        return t
 
     # -- export ---------------------------------------------------------------------------------------------
     def as_jit(self) -> nn.Module:

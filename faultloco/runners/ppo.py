@@ -30,8 +30,6 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 import torch.nn as nn
 from tensordict import TensorDict
@@ -287,8 +285,9 @@ class FaultPPO(PPO):
         """Replay one captured mini-batch step on static copies of the batch (captured on first use).
 
         The first mini-batches run eagerly on a side stream (warm-up, as torch.cuda.graphs requires); the next is
-        copied into static buffers and captured, and every later one is copied in and replayed. If capture
-        fails, a warning names the cause and the update stays eager.
+        copied into static buffers and captured, and every later one is copied in and replayed. A failed capture
+        raises (it leaves the CUDA RNG mid-capture, so falling back to eager in the same process does not work:
+        seen on an H200).
         """
         if self._graph is None:
             if self._graph_warmup > 0:
@@ -306,10 +305,10 @@ class FaultPPO(PPO):
                 with torch.cuda.graph(graph):
                     self._static_out = self._mini_batch_step(self._static_batch)
             except RuntimeError as e:
-                warnings.warn(f"FaultPPO: CUDA-graph capture of the update failed ({e}); updating eagerly")
-                self.cuda_graph_update = False
-                self.optimizer.zero_grad(set_to_none=True)
-                return self._mini_batch_step(batch)
+                raise RuntimeError(
+                    f"algorithm.cuda_graph_update: the PPO mini-batch step could not be captured ({e}); "
+                    "the actor or critic syncs with the host. Set algorithm.cuda_graph_update=false."
+                ) from e
             self._graph = graph
         else:
             _copy_batch(self._static_batch, batch)
