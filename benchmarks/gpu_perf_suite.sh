@@ -48,7 +48,8 @@ step train_eager 120 python benchmarks/train_throughput.py --agent moe_large --n
 for cfg in "48 160" "48 128" "32 128"; do
   set -- $cfg
   step "sweep_ncon$1_njmax$2" 75 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
-    --warmup 20 --out "$OUT/sweep_ncon$1_njmax$2.json" env.cuda_graph=true "sim.nconmax=$1" "sim.njmax=$2"
+    --warmup 20 --out "$OUT/sweep_ncon$1_njmax$2.json" env.cuda_graph=true "sim.nconmax=$1" "sim.njmax=$2" \
+    sim.on_overflow=raise
 done
 cp "$OUT"/*.json /tmp/suite/ 2>/dev/null
 echo "== suite done at $(date +%T)"
