@@ -27,7 +27,7 @@ step() {  # step NAME LIMIT_S CMD...
 step equiv_norandom 150 python benchmarks/graph_equivalence.py --num-envs 512 --steps 20 --no-random \
   --action-std 0.0 --out "$OUT/equiv_norandom.json"
 mkdir -p /tmp/suite && cp "$OUT"/equiv_*.json /tmp/suite/ 2>/dev/null
-step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 20 --out "$OUT/equiv_random.json"
+step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 30 --out "$OUT/equiv_random.json"
 step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph.json" env.cuda_graph=true
 step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \

@@ -35,7 +35,7 @@ actor:
   top_k: null                # e.g. 1 or 2: keep the top-k gate weights, renormalised
   activation: elu
   obs_normalization: false
-  distribution_cfg: {class_name: GaussianDistribution, init_std: 1.0, std_type: scalar}
+  distribution_cfg: {class_name: faultloco.modules:SyncFreeGaussianDistribution, init_std: 1.0, std_type: scalar}
   velocity_input: "true"
   velocity_schedule: [12000, 16000]
   eval_velocity_input: estimator

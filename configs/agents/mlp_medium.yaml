@@ -30,7 +30,7 @@ actor:
   hidden_dims: [64, 64, 64]
   activation: elu
   obs_normalization: false
-  distribution_cfg: {class_name: GaussianDistribution, init_std: 1.0, std_type: scalar}
+  distribution_cfg: {class_name: faultloco.modules:SyncFreeGaussianDistribution, init_std: 1.0, std_type: scalar}
 critic:
   class_name: MLPModel
   hidden_dims: [128, 128, 128]

@@ -9,6 +9,9 @@ dims (experts that drive fewer than ``A`` joints). With a mask:
 
 The model calls ``update(mean, expert)`` with the per-sample expert index. ``params`` is ``(mean, std, mask)``
 (``mask`` as float), so the rollout storage keeps the mask and ``kl_divergence`` needs nothing else.
+
+``SyncFreeGaussianDistribution`` is rsl_rl's own Gaussian with only ``sample()`` changed, for the MLP baseline:
+the same parameters and checkpoints, without the host sync of ``torch.normal``.
 """
 
 from __future__ import annotations
@@ -21,9 +24,23 @@ from torch.distributions import Normal
 
 from rsl_rl.modules.distribution import GaussianDistribution
 
-__all__ = ["MoEGaussianDistribution"]
+__all__ = ["MoEGaussianDistribution", "SyncFreeGaussianDistribution"]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+class SyncFreeGaussianDistribution(GaussianDistribution):
+    """rsl_rl's Gaussian, sampled as ``mean + std * eps``.
+
+    ``Normal.sample()`` calls ``torch.normal(mean, std)``, which checks ``std >= 0`` with a host sync: once per
+    rollout step, and it makes a PPO update that samples (``stochastic_output=True``) uncapturable in a CUDA graph.
+    ``std`` is a clamp to positive bounds here, so the check is moot.
+    """
+
+    def sample(self) -> torch.Tensor:
+        d = self._distribution
+        with torch.no_grad():
+            return d.loc + d.scale * torch.randn_like(d.loc)  # type: ignore[union-attr]
 
 
 class MoEGaussianDistribution(GaussianDistribution):

@@ -7,9 +7,9 @@
 #
 # Both processes share the GPU for the whole budget, so each gets about half of it: the comparison is at
 # equal wall clock and (nearly) equal env steps. GRAPH=true|false sets the env's CUDA-graph capture
-# (default: true only if /tmp/suite/equiv_norandom.json, written by gpu_perf_suite.sh, shows the captured
-# step matching the eager one); PPO_GRAPH=true|false likewise sets the captured PPO update (default: true
-# only if /tmp/suite/ppo_graph.json's losses match /tmp/suite/ppo_sparse.json's).
+# (default: true only if both /tmp/suite/equiv_{norandom,random}.json, written by gpu_perf_suite.sh, find the
+# captured step as close to the eager one as a second eager run is); PPO_GRAPH=true|false likewise sets the
+# captured PPO update (default: true only if /tmp/suite/ppo_graph.json's losses match /tmp/suite/ppo_sparse.json's).
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 MINUTES=${MINUTES:-8}
@@ -20,11 +20,8 @@ mkdir -p "$OUT" "$RUNS"
 if [[ -z ${GRAPH:-} ]]; then
   GRAPH=$(python - <<'EOF'
 import json, pathlib
-p = pathlib.Path("/tmp/suite/equiv_norandom.json")
-ok = False
-if p.exists():
-    d = json.loads(p.read_text())
-    ok = bool(d.get("graph_captured")) and max(d["qpos_per_step"]) <= 1e-3
+checks = [pathlib.Path(f"/tmp/suite/equiv_{m}.json") for m in ("norandom", "random")]
+ok = all(p.exists() and json.loads(p.read_text()).get("equivalent") for p in checks)  # verdict vs the eager control
 print("true" if ok else "false")
 EOF
 )
