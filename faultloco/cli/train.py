@@ -8,7 +8,8 @@ Multi-GPU (one env per GPU, rsl-rl's torch.distributed support)::
     torchrun --nproc-per-node 2 -m faultloco.cli.train --task go2_rough --agent moe_large --num-envs 8192
 
 Each rank builds its own env on ``cuda:<LOCAL_RANK>`` with seed ``seed + RANK``; rank 0 alone writes the run
-directory, logs and checkpoints; ``--num-envs`` is per GPU.
+directory, logs and checkpoints; ``--num-envs`` is per GPU. With ``--device cpu`` every rank runs on the CPU and
+the ranks talk through gloo instead of NCCL (the same code path, for machines without GPUs).
 
 ``--max-iterations`` is the run's total iteration count (iterations 0 .. K-1), so the same command resumes a run
 until it is complete. Everything (names, overrides, checkpoint, env) is validated and the env is built before the
@@ -100,13 +101,14 @@ def distributed_rank() -> tuple[int, int, int]:
 
 
 def _rank_device(device: str | None) -> str | None:
-    """rsl-rl requires each rank's device to be cuda:<LOCAL_RANK>."""
+    """rsl-rl requires each rank's device to be cuda:<LOCAL_RANK> (or cpu for every rank: gloo)."""
     world, _, local = distributed_rank()
-    if world == 1:
+    if world == 1 or device == "cpu":
         return device
     wanted = f"cuda:{local}"
     if device not in (None, wanted):
-        raise CLIError(f"multi-GPU run: rank {local} must use --device {wanted} (got {device}); leave --device out")
+        raise CLIError(f"multi-GPU run: rank {local} must use --device {wanted} (got {device}); leave --device out "
+                       "(or --device cpu on every rank)")
     return wanted
 
 

@@ -137,6 +137,29 @@ class FaultLocoRunner(OnPolicyRunner):
             device=self.device,
         )
 
+    # -- multi-process ----------------------------------------------------------------------------------------
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's NCCL set-up on CUDA; on CPU (``device == "cpu"`` under torchrun) the same with gloo.
+
+        The CPU path runs rsl-rl's own multi-GPU code (parameter broadcast, gradient all-reduce) on a machine
+        without GPUs, e.g. to test it; a process group that already exists is reused, not re-initialised.
+        """
+        world = int(os.getenv("WORLD_SIZE", "1"))
+        if world <= 1 or self.device != "cpu":
+            if world > 1 and torch.distributed.is_initialized():
+                raise RuntimeError("a torch.distributed process group already exists; rsl-rl creates its own on CUDA")
+            super()._configure_multi_gpu()
+            return
+        self.gpu_world_size, self.is_distributed = world, True
+        self.gpu_local_rank = int(os.getenv("LOCAL_RANK", "0"))
+        self.gpu_global_rank = int(os.getenv("RANK", "0"))
+        if not 0 <= self.gpu_global_rank < world:
+            raise ValueError(f"RANK {self.gpu_global_rank} is outside WORLD_SIZE {world}")
+        self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
+                                 "world_size": world}
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="gloo", rank=self.gpu_global_rank, world_size=world)
+
     # -- checkpoints ----------------------------------------------------------------------------------------
     def save(self, path: str, infos: dict | None = None) -> None:
         """Atomic save (temp file in the same directory, then ``os.replace``) with the env state in ``infos``."""
