@@ -160,3 +160,31 @@ def test_shipped_agent_configs_train(name: str) -> None:
     runner.learn(num_learning_iterations=1)
     assert all(math.isfinite(v) for v in losses[0].values())
     assert not glob.glob("model_*.pt")
+
+
+def test_fault_logger_bins_episodes_like_rsl_rl_without_per_step_transfers(tmp_path) -> None:  # noqa: ANN001
+    """Same 100-episode buffers as rsl-rl's Logger, but filled once per iteration (at log), not every step."""
+    from rsl_rl.utils.logger import Logger
+
+    from faultloco.runners import FaultLogger
+
+    cfg = {"algorithm": {}}
+    args = dict(cfg=cfg, env_cfg={}, num_envs=6, is_distributed=False, gpu_world_size=1, gpu_global_rank=0,
+                device="cpu")
+    stock, ours = Logger(log_dir=None, **args), FaultLogger(log_dir=None, **args)
+    for logger in (stock, ours):
+        logger.writer = object()  # process_env_step bins only when a writer exists
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        rewards = torch.randn(6, generator=gen)
+        dones = (torch.rand(6, generator=gen) < 0.2).long()
+        extras = {"log": {"x": torch.ones(())}}
+        stock.process_env_step(rewards, dones, extras)
+        ours.process_env_step(rewards, dones, extras)
+    assert len(stock.rewbuffer) > 20 and len(ours.rewbuffer) == 0  # nothing moved to the host yet
+    ours.flush_finished_episodes()
+    assert list(ours.rewbuffer) == pytest.approx(list(stock.rewbuffer))
+    assert list(ours.lenbuffer) == list(stock.lenbuffer)
+    assert torch.allclose(ours.cur_reward_sum, stock.cur_reward_sum)
+    assert torch.equal(ours.cur_episode_length, stock.cur_episode_length)
+    assert len(ours.ep_extras) == len(stock.ep_extras) == 50

@@ -75,11 +75,49 @@ def check_state_dict_compatible(model: torch.nn.Module, state_dict: dict, name: 
 
 class FaultLogger(Logger):
     """rsl_rl Logger that writes loss-dict entries whose key contains a ``/`` (``Aux/...``, ``MoE/...``) under that
-    tag verbatim instead of ``Loss/<key>``, and prints them in their own block."""
+    tag verbatim instead of ``Loss/<key>``, prints them in their own block, and bins finished episodes without a
+    host sync per env step.
+
+    rsl-rl's ``process_env_step`` moves each step's finished-episode returns to the host (``nonzero().cpu()``),
+    which stalls the rollout once per step. Here each step only records ``(done, return, length)`` on the device;
+    :meth:`log` moves the whole iteration's finished episodes to the host in one transfer, in the same order, so
+    the 100-episode buffers hold exactly what rsl-rl's would. (With RND's intrinsic rewards, rsl-rl's own path.)
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._finished: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+
+    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict,  # type: ignore[override]
+                         intrinsic_rewards: torch.Tensor | None = None) -> None:
+        if self.writer is None or intrinsic_rewards is not None:
+            super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+            return
+        if "episode" in extras:
+            self.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            self.ep_extras.append(extras["log"])
+        self.cur_reward_sum += rewards
+        self.cur_episode_length += 1
+        done = dones > 0
+        self._finished.append((done, self.cur_reward_sum.clone(), self.cur_episode_length.clone()))
+        self.cur_reward_sum.masked_fill_(done, 0.0)
+        self.cur_episode_length.masked_fill_(done, 0.0)
+
+    def flush_finished_episodes(self) -> None:
+        """Move the finished episodes recorded since the last call into ``rewbuffer``/``lenbuffer`` (one sync)."""
+        if not self._finished:
+            return
+        done, ret, length = (torch.stack(x) for x in zip(*self._finished))  # [T, N]: rsl-rl's (step, env) order
+        self._finished.clear()
+        values = torch.stack((ret[done], length[done])).cpu().tolist()
+        self.rewbuffer.extend(values[0])
+        self.lenbuffer.extend(values[1])
 
     def log(self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, loss_dict: dict,  # type: ignore[override]
             learning_rate: float, action_std: torch.Tensor, rnd_weight: float | None, print_minimal: bool = False,
             width: int = 80, pad: int = 40) -> None:  # fmt: skip
+        self.flush_finished_episodes()
         losses = {k: v for k, v in loss_dict.items() if "/" not in k}
         metrics = {k: v for k, v in loss_dict.items() if "/" in k}
         super().log(it, start_it, total_it, collect_time, learn_time, losses, learning_rate, action_std, rnd_weight,
