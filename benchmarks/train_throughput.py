@@ -3,7 +3,8 @@
     python benchmarks/train_throughput.py --task go2_rough --agent moe_large --num-envs 16384 --iterations 4 [--cuda-graph]
 
 Prints and writes per-iteration collection and learning times; steps/s = num_envs x num_steps_per_env / time.
-The first iteration includes kernel loading and CUDA-graph capture and is reported separately.
+The first iteration includes kernel loading and CUDA-graph capture and is reported separately; so are the env
+and runner construction (kernel compilation or cache load) and the device memory in use (torch's and Warp's).
 """
 
 from __future__ import annotations
@@ -32,10 +33,15 @@ def main() -> None:
     args = p.parse_args()
     from faultloco.config import apply_overrides
 
+    t0 = time.perf_counter()
     env = make_env(args.task, args.num_envs, args.device, **{"env.cuda_graph": args.cuda_graph})
+    torch.cuda.synchronize()
+    env_build_s = time.perf_counter() - t0
     cfg = apply_overrides(load_named("agent", args.agent), args.agent_overrides, source=args.agent)
     cfg["check_for_nan"] = False  # one host sync per obs group per step otherwise
+    t0 = time.perf_counter()
     runner = FaultLocoRunner(env, cfg, log_dir=None, device=args.device)
+    runner_build_s = time.perf_counter() - t0
     rows = []
     for it in range(args.iterations):
         torch.cuda.synchronize()
@@ -50,7 +56,10 @@ def main() -> None:
         "task": args.task, "agent": args.agent, "num_envs": args.num_envs,
         "device": torch.cuda.get_device_name(), "iterations": rows,
         "steady_steps_per_s": sum(r["steps_per_s"] for r in steady) / len(steady),
-        "peak_memory_gb": torch.cuda.max_memory_allocated() / 1e9,
+        "env_build_s": env_build_s, "runner_build_s": runner_build_s,
+        "first_iteration_s": rows[0]["seconds"],
+        "torch_peak_memory_gb": torch.cuda.max_memory_allocated() / 1e9,
+        "device_memory_used_gb": (lambda free, total: (total - free) / 1e9)(*torch.cuda.mem_get_info()),
     }
     print(json.dumps({k: v for k, v in result.items() if k != "iterations"}))
     if args.out:
