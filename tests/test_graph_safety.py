@@ -58,3 +58,36 @@ def test_persistent_buffers_are_updated_in_place():
     after = _pointers(env)
     rebound = sorted(k for k in before if k in after and after[k] != before[k])
     assert not rebound, f"per-step code rebinds these buffers (use .copy_): {rebound}"
+
+
+class _Replay:
+    """Stands in for a captured CUDA graph on CPU: replaying runs the recorded work again."""
+
+    def __init__(self, fn) -> None:
+        self.replay = fn
+
+
+def test_replayed_step_outputs_are_not_overwritten_by_the_next_step(flat_env):
+    """rsl-rl keeps the observations it acted on and stores them after the *next* env.step: a replayed step,
+    whose graph writes into static buffers, must hand out copies (else the storage gets the next obs)."""
+    env = flat_env
+    actions = torch.zeros(env.num_envs, env.num_actions)
+    static = tuple(x.clone() for x in env.step(actions)[:3])  # the graph's static output buffers
+
+    def post() -> None:
+        for dst, src in zip(static, env._post_physics()[:3]):
+            dst.copy_(src)
+
+    env._actions_in = torch.zeros_like(actions)
+    env._graph = (_Replay(lambda: env._pre_physics(env._actions_in)), _Replay(post))
+    env._graph_out = (*static, {"time_outs": torch.zeros(env.num_envs, dtype=torch.bool), "log": {}})
+    try:
+        gen = torch.Generator().manual_seed(0)
+        obs, rewards, dones, _ = env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+        kept = obs.clone(), rewards.clone(), dones.clone()
+        env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+        assert not torch.equal(static[0]["policy"], kept[0]["policy"])  # the static buffers did move on
+        assert all(torch.equal(obs[k], kept[0][k]) for k in obs.keys())
+        assert torch.equal(rewards, kept[1]) and torch.equal(dones, kept[2])
+    finally:
+        env._graph, env._eager_steps = None, 0

@@ -222,8 +222,9 @@ class FaultLocoEnv(VecEnv):
 
         On CUDA, after two eager warm-up steps, the torch work before and after the physics is captured into two
         CUDA graphs and replayed around MuJoCo-Warp's own physics graph (which keeps its conditional solver loop).
-        Outputs are then static buffers (rsl-rl copies them into its storage), except ``extras``, copied for the
-        logger.
+        The graphs write into static buffers, so every output is a copy: rsl-rl keeps a reference to the
+        observations it acted on (``PPO.act``) and copies them into its storage only after the next ``step``,
+        which would otherwise have overwritten them with the next observations.
         """
         if self._graph is not None:
             self._actions_in.copy_(actions)
@@ -231,6 +232,7 @@ class FaultLocoEnv(VecEnv):
             self.sim.step()
             self._graph[1].replay()
             obs, rewards, dones, extras = self._graph_out
+            obs, rewards, dones = obs.clone(), rewards.clone(), dones.clone()
             extras = {"time_outs": extras["time_outs"].clone(), "log": {k: v.clone() for k, v in extras["log"].items()}}
         else:
             self._pre_physics(actions.to(self.device))
@@ -520,7 +522,7 @@ class FaultLocoEnv(VecEnv):
         self.faults.set_state(state["faults"])
         self.commands.set_state(state["commands"])
         self.curriculum.set_state(state["curriculum"])
-        self.generator.set_state(state["generator"])
+        self.generator.set_state(state["generator"].cpu())  # a checkpoint loaded with map_location=cuda moves it
         self.common_step_counter = int(state["common_step_counter"])
 
     def close(self) -> None:
