@@ -40,9 +40,9 @@ env:
   init_height: 0.35          # base spawn height above the terrain (m); the robot settles to ~0.30
   spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
   overflow_check_interval: 100
-  # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps.
-  # Off: benchmarks/graph_equivalence.py found the replay departing from the eager step on an H200 (docs/benchmarks.md).
-  cuda_graph: false
+  # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps. Checked on an
+  # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).
+  cuda_graph: true
   seed: 42
 
 robot:
