@@ -398,11 +398,11 @@ class RewardManager:
         """Total reward [N] of this step; updates episode sums and `step_terms`."""
         regime = s.num_legs_down.clamp(0, MAX_LEGS_DOWN)
         gain = self._factors[:, regime].T * (self._weights * self.dt)  # [N, T]
-        for i, (fn, params) in enumerate(zip(self._fns, self._params)):
-            self.step_terms[:, i] = fn(s, **params) * gain[:, i]
-        finite = torch.isfinite(self.step_terms)
+        # one stack and one multiply for all terms (a per-term scale-and-store is two kernels per term on the GPU)
+        terms = torch.stack([fn(s, **params) for fn, params in zip(self._fns, self._params)], dim=-1) * gain
+        finite = torch.isfinite(terms)
         self.nonfinite_count += (~finite).sum()
-        self.step_terms.masked_fill_(~finite, 0.0)
+        self.step_terms.copy_(terms.masked_fill_(~finite, 0.0))
         self.episode_sums += self.step_terms
         return self.step_terms.sum(-1)
 

@@ -1,0 +1,103 @@
+"""Count the torch ops of one env step, per phase: a planning tool for kernel-count cuts (runs on CPU).
+
+    python benchmarks/op_count.py --task go2_rough --num-envs 16 [--top 15]
+
+On the GPU every ATen op that is not a view becomes at least one kernel node of the captured step, and at a few
+thousand envs a node costs about 2-3 µs however little it does (docs/benchmarks.md), so the count predicts the
+captured step's overhead. Ops are attributed to the innermost phase that ran them; ``--top`` lists the most
+frequent ops of each phase.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import functools
+import json
+
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from faultloco.envs import make_env
+
+
+class OpCounter(TorchDispatchMode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.stack = ["other"]
+        self.kernels: collections.Counter = collections.Counter()
+        self.views: collections.Counter = collections.Counter()
+        self.by_op: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        phase = self.stack[-1]
+        if func.is_view:
+            self.views[phase] += 1
+        else:
+            self.kernels[phase] += 1
+            self.by_op[phase][func.name()] += 1
+        return func(*args, **(kwargs or {}))
+
+    def wrap(self, owner, name: str, label: str) -> None:
+        fn = getattr(owner, name)
+
+        @functools.wraps(fn)
+        def wrapped(*a, **k):
+            self.stack.append(label)
+            try:
+                return fn(*a, **k)
+            finally:
+                self.stack.pop()
+
+        setattr(owner, name, wrapped)
+
+
+PHASES = [  # (attribute path on the env, label); inner phases are attributed to themselves
+    ("", "_pre_physics", "pre_physics"),
+    ("", "_sanitize", "sanitize"),
+    ("", "_update_state", "state"),
+    ("faults", "step", "faults"),
+    ("", "_write_actuator_gains", "actuator_gains"),
+    ("commands", "update", "commands"),
+    ("terminations", "compute", "terminations"),
+    ("rewards", "compute", "rewards"),
+    ("", "_reset_envs", "resets"),
+    ("", "_apply_pushes", "pushes"),
+    ("observations", "compute", "observations"),
+]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--task", default="go2_rough")
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--steps", type=int, default=3, help="steps counted (after 2 uncounted ones); mean per step")
+    p.add_argument("--top", type=int, default=0)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    env = make_env(args.task, args.num_envs, "cpu")
+    gen = torch.Generator().manual_seed(0)
+    actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, generator=gen)  # noqa: E731
+    for _ in range(2):
+        env.step(actions())
+    counter = OpCounter()
+    for path, name, label in PHASES:
+        counter.wrap(getattr(env, path) if path else env, name, label)
+    batch = [actions() for _ in range(args.steps)]
+    with counter:
+        for a in batch:
+            env.step(a)
+    per_step = {k: v / args.steps for k, v in counter.kernels.most_common()}
+    result = {"task": args.task, "num_envs": args.num_envs, "kernel_ops_per_step": sum(per_step.values()),
+              "view_ops_per_step": sum(counter.views.values()) / args.steps, "kernel_ops_by_phase": per_step}
+    print(json.dumps(result, indent=1))
+    for phase in per_step if args.top else []:
+        top = ", ".join(f"{op} {n / args.steps:.0f}" for op, n in counter.by_op[phase].most_common(args.top))
+        print(f"{phase}: {top}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
