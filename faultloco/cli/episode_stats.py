@@ -1,4 +1,6 @@
-"""A thin VecEnv wrapper that bins finished episodes' returns by their fault class, for per-mode progress.
+"""A thin VecEnv wrapper that bins finished episodes by their fault class, for per-mode progress: return,
+survival (the episode ran to its time-out) and RMS base-velocity tracking error (as ``faultloco-play`` measures it:
+commanded minus actual planar base velocity, over the episode's steps before its reset).
 
 The env resets done envs inside ``step()``, so the class of an ending episode must be read *before* the step
 (``faults.pattern``: the episode's pattern, also before a mid-episode onset). Per step everything stays on the
@@ -15,7 +17,8 @@ from rsl_rl.env import VecEnv
 
 
 class EpisodeReturnsByClass(VecEnv):
-    """Forwards everything to ``env``; additionally records (class, return) of every finished episode."""
+    """Forwards everything to ``env``; additionally records class, return, survival and tracking error of every
+    finished episode."""
 
     def __init__(self, env: VecEnv, window: int = 100) -> None:
         self.env = env
@@ -24,7 +27,10 @@ class EpisodeReturnsByClass(VecEnv):
         self.cfg = env.cfg
         self.class_names = list(env.fault_class_names)
         self._returns = torch.zeros(env.num_envs, device=env.device)
-        self._steps: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self._err_sq = torch.zeros(env.num_envs, device=env.device)  # episode sum of |v_cmd - v|^2 (xy)
+        self._err_steps = torch.zeros(env.num_envs, device=env.device)
+        self._steps: list[tuple[torch.Tensor, ...]] = []
+        # per class: (return, survived, error sum, error steps) of the last `window` finished episodes
         self.window = {name: deque(maxlen=window) for name in self.class_names}
 
     # -- VecEnv --------------------------------------------------------------------------------------------
@@ -48,8 +54,15 @@ class EpisodeReturnsByClass(VecEnv):
         obs, rewards, dones, extras = self.env.step(actions)
         self._returns += rewards
         done = dones.bool()
-        self._steps.append((done, self._returns.clone(), cls))
-        self._returns.masked_fill_(done, 0.0)
+        # a done env's state is already its next episode's: its last step does not count (as in faultloco-play)
+        s, cmd = self.env.state, self.env.commands.command
+        live = (~done).float()
+        self._err_sq += ((cmd[:, :2] - s.base_lin_vel_b[:, :2]) ** 2).sum(-1) * live
+        self._err_steps += live
+        survived = extras["time_outs"].bool() & done
+        self._steps.append((done, self._returns.clone(), cls, survived, self._err_sq.clone(), self._err_steps.clone()))
+        for buf in (self._returns, self._err_sq, self._err_steps):
+            buf.masked_fill_(done, 0.0)
         return obs, rewards, dones, extras
 
     def __getattr__(self, name: str):
@@ -64,16 +77,28 @@ class EpisodeReturnsByClass(VecEnv):
         out: dict[str, list[float]] = {name: [] for name in self.class_names}
         if not self._steps:
             return out
-        done = torch.stack([s[0] for s in self._steps]).cpu()
-        ret = torch.stack([s[1] for s in self._steps]).cpu()
-        cls = torch.stack([s[2] for s in self._steps]).cpu()
+        done, ret, cls, survived, err, steps = (torch.stack(x) for x in zip(*self._steps))
         self._steps.clear()
-        for c, r in zip(cls[done].tolist(), ret[done].tolist()):
-            out[self.class_names[c]].append(r)
-        for name, values in out.items():
-            self.window[name].extend(values)
+        rows = torch.stack([cls[done].to(ret.dtype), ret[done], survived[done].to(ret.dtype), err[done], steps[done]],
+                           dim=-1).cpu().tolist()
+        for c, r, alive, e, k in rows:
+            name = self.class_names[int(c)]
+            out[name].append(r)
+            self.window[name].append((r, alive, e, k))
         return out
 
     def mean_returns(self) -> dict[str, float | None]:
         """Mean return of the last ``window`` finished episodes per class (None before the first one)."""
-        return {k: (sum(v) / len(v) if v else None) for k, v in self.window.items()}
+        return {k: (sum(e[0] for e in v) / len(v) if v else None) for k, v in self.window.items()}
+
+    def survival(self) -> dict[str, float | None]:
+        """Share of the last ``window`` finished episodes per class that ran to their time-out."""
+        return {k: (sum(e[1] for e in v) / len(v) if v else None) for k, v in self.window.items()}
+
+    def vel_rms(self) -> dict[str, float | None]:
+        """RMS planar velocity-tracking error (m/s) over the steps of the last ``window`` episodes per class."""
+        out: dict[str, float | None] = {}
+        for k, v in self.window.items():
+            steps = sum(e[3] for e in v)
+            out[k] = (sum(e[2] for e in v) / steps) ** 0.5 if steps > 0 else None
+        return out

@@ -59,9 +59,11 @@ class ProgressHook:
         self.stats.pop_finished()
         per_class = self.stats.mean_returns()
         if logger.writer is not None:
-            for name, value in per_class.items():
-                if value is not None:
-                    logger.writer.add_scalar(f"Train/mean_reward_by_fault/{name}", value, it)
+            for tag, values in (("mean_reward_by_fault", per_class), ("survival_by_fault", self.stats.survival()),
+                                ("vel_rms_by_fault", self.stats.vel_rms())):
+                for name, value in values.items():
+                    if value is not None:
+                        logger.writer.add_scalar(f"Train/{tag}/{name}", value, it)
         dt = collect_time + learn_time
         self.iteration_times.append(dt)
         steps = self.runner.cfg["num_steps_per_env"] * self.runner.env.num_envs

@@ -1,0 +1,43 @@
+"""results/scripts/time_to_walk.py: milestones from a run's logged per-class survival and tracking error."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import yaml
+from torch.utils.tensorboard import SummaryWriter
+
+SCRIPT = Path(__file__).parents[1] / "results" / "scripts" / "time_to_walk.py"
+spec = importlib.util.spec_from_file_location("time_to_walk", SCRIPT)
+ttw = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(ttw)
+
+
+def _fake_run(tmp_path: Path) -> Path:
+    """10 iterations of 2 s each; No fail walks from iteration 4 (rms 0.05), LF survives from iteration 7."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"agent": "moe_large", "num_envs": 100}))
+    (run / "resolved_agent.yaml").write_text(yaml.safe_dump({"num_steps_per_env": 24}))
+    w = SummaryWriter(log_dir=str(run))
+    for it in range(10):
+        w.add_scalar("Perf/collection_time", 1.5, it)
+        w.add_scalar("Perf/learning_time", 0.5, it)
+        w.add_scalar("Train/vel_rms_by_fault/no_fail", 0.05 if it >= 4 else 0.2, it)
+        w.add_scalar("Train/survival_by_fault/no_fail", 0.99 if it >= 3 else 0.5, it)
+        w.add_scalar("Train/survival_by_fault/LF", 0.97 if it >= 7 else 0.9, it)
+    w.close()
+    return run
+
+
+def test_milestones(tmp_path):
+    out = ttw.time_to_walk(str(_fake_run(tmp_path)), vel_rms=0.1, survival=0.95, hold=2)
+    assert out["healthy_tracking"] == {"iteration": 4, "env_steps": 5 * 2400, "train_seconds": 10.0}
+    assert out["every_mode_survives"] == {"iteration": 7, "env_steps": 8 * 2400, "train_seconds": 16.0}
+    assert out["last"]["survival"] == {"no_fail": 0.9900000095367432, "LF": 0.9700000286102295}
+
+
+def test_hold_and_unmet(tmp_path):
+    run = str(_fake_run(tmp_path))
+    assert ttw.time_to_walk(run, vel_rms=0.1, survival=0.95, hold=4)["every_mode_survives"] is None  # only 3 left
+    assert ttw.time_to_walk(run, vel_rms=0.01, survival=0.95, hold=1)["healthy_tracking"] is None
