@@ -38,6 +38,8 @@ step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
   --steps 24 --out "$OUT/ppo_dense.json" actor.inference_dispatch=dense
 step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
+step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true
 step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
   --cuda-graph --out "$OUT/train_graph.json"
 step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 \

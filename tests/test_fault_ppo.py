@@ -174,3 +174,17 @@ def test_learning_rate_survives_checkpoint_round_trip() -> None:
     lr = fresh.optimizer.param_groups[0]["lr"]
     assert isinstance(lr, torch.Tensor) and fresh.learning_rate == pytest.approx(3.3e-4)
     assert all(g["lr"] is lr for g in fresh.optimizer.param_groups)
+
+
+@pytest.mark.parametrize("actor", ["mlp", "moe", "gated"])
+def test_mixed_precision_update_tracks_float32(actor: str) -> None:
+    """rsl-rl's bf16 autocast (``use_mixed_precision``) through FaultPPO, MoE routing and aux losses included:
+    same rollout, losses within bf16 rounding of the float32 update, parameters stay float32."""
+    cfg = small_train_cfg(actor)
+    _, ref = build_and_update(cfg)
+    cfg["algorithm"]["use_mixed_precision"] = True
+    alg, loss = build_and_update(cfg)
+    assert set(loss) == set(ref)
+    for name in ("value", "surrogate", "entropy"):
+        assert math.isfinite(loss[name]) and abs(loss[name] - ref[name]) <= 0.05 * max(1.0, abs(ref[name])), name
+    assert all(p.dtype == torch.float32 for p in alg.actor.parameters())

@@ -26,6 +26,7 @@ algorithm:
   aux_loss_coefs: {vel_est: 1.0, load_balance: 0.01, gate_entropy: 0.0}
   log_aux_metrics: true
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
+  use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
 actor:
   class_name: faultloco.modules:GatedMoEActor
   num_experts: auto

@@ -25,6 +25,7 @@ algorithm:
   normalize_advantage_per_mini_batch: false
   aux_loss_coefs: {}
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
+  use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
 actor:
   class_name: MLPModel
   hidden_dims: [128, 128, 128]
