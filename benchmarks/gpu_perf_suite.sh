@@ -5,7 +5,7 @@
 #   bash benchmarks/gpu_perf_suite.sh            # after the kit's setup, with PYTHONPATH=/tmp/site:$PWD
 #
 # Steps: graph equivalence (deterministic, then with randomization and resets), env throughput with and
-# without the env CUDA graph, PPO update time (sparse and dense rollout dispatch), end-to-end training
+# without the env CUDA graph, device time per env-step phase, PPO update time (sparse and dense rollout dispatch), end-to-end training
 # throughput. Reads SUITE_SKIP (space-separated step names) to leave steps out.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
@@ -32,6 +32,9 @@ step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 409
   --out "$OUT/env_graph.json" env.cuda_graph=true
 step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_eager.json" env.cuda_graph=false
+for n in 4096 16384; do  # device time per phase of the eager step (what each phase costs once captured)
+  step "profile_$n" 120 python benchmarks/profile_step.py --num-envs "$n" --steps 20 --out "$OUT/profile_$n.json"
+done
 step ppo_sparse 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_sparse.json"
 step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \

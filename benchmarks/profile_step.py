@@ -1,0 +1,86 @@
+"""Where an env step's GPU time goes, per phase (issue 6: profile before changing anything).
+
+    python benchmarks/profile_step.py --task go2_rough --num-envs 16384 --steps 20 [--out profile.json]
+
+Runs the eager env step (``env.cuda_graph=false``, so every phase is its own stretch of launches) under
+``torch.profiler`` with one ``record_function`` range per phase (the phases of ``benchmarks/op_count.py``, plus
+the physics and the kinematics refresh). For each phase it reports the device time of the kernels launched inside
+it, per env step: the time that phase costs in the captured step, where launch overhead is gone. Kernels that the
+profiler cannot tie to a range (MuJoCo-Warp's launch through the driver API) are listed by name under
+``top_kernels``. On CPU it reports CPU time instead (useful only as a smoke test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+from torch.profiler import ProfilerActivity, profile, record_function
+
+from faultloco.envs import make_env
+
+from op_count import PHASES  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
+
+EXTRA = [("sim", "step", "physics"), ("sim", "refresh", "kinematics_refresh")]
+
+
+def wrap(owner, name: str, label: str) -> None:
+    fn = getattr(owner, name)
+
+    def wrapped(*a, **k):
+        with record_function(label):
+            return fn(*a, **k)
+
+    setattr(owner, name, wrapped)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--task", default="go2_rough")
+    p.add_argument("--num-envs", type=int, default=16384)
+    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--top", type=int, default=15)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    cuda = args.device.startswith("cuda")
+    env = make_env(args.task, args.num_envs, args.device, **{"env.cuda_graph": False})
+    gen = torch.Generator(device=args.device).manual_seed(0)
+    actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, device=args.device, generator=gen)  # noqa: E731
+    for _ in range(5):
+        env.step(actions())
+    for path, name, label in PHASES + EXTRA:
+        wrap(getattr(env, path) if path else env, name, label)
+    labels = [label for _, _, label in PHASES + EXTRA]
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    if cuda:
+        torch.cuda.synchronize()
+    with profile(activities=activities) as prof:
+        for _ in range(args.steps):
+            env.step(actions())
+        if cuda:
+            torch.cuda.synchronize()
+    events = prof.key_averages()
+    attr = "device_time_total" if cuda else "cpu_time_total"
+    per_phase = {e.key: getattr(e, attr) / args.steps / 1e3 for e in events if e.key in labels}
+    kernels = sorted((e for e in events if cuda and e.device_type.name == "CUDA"),
+                     key=lambda e: -getattr(e, attr))[: args.top]
+    total_device = sum(getattr(e, attr) for e in events if cuda and e.device_type.name == "CUDA")
+    result = {
+        "task": args.task, "num_envs": args.num_envs, "steps": args.steps,
+        "device": torch.cuda.get_device_name() if cuda else "cpu",
+        "unit": "ms per env step (" + ("kernel time on the device" if cuda else "CPU time") + ")",
+        "per_phase_ms": dict(sorted(per_phase.items(), key=lambda kv: -kv[1])),
+        "all_kernels_ms": total_device / args.steps / 1e3 if cuda else None,
+        "top_kernels": [{"name": e.key[:120], "ms_per_step": getattr(e, attr) / args.steps / 1e3, "calls": e.count}
+                        for e in kernels],
+    }
+    print(json.dumps(result, indent=1))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
