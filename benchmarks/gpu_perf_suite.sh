@@ -5,8 +5,9 @@
 #   bash benchmarks/gpu_perf_suite.sh            # after the kit's setup, with PYTHONPATH=/tmp/site:$PWD
 #
 # Steps: graph equivalence (deterministic, then with randomization and resets), env throughput with and
-# without the env CUDA graph, device time per env-step phase, PPO update time (sparse and dense rollout dispatch), end-to-end training
-# throughput. Reads SUITE_SKIP (space-separated step names) to leave steps out.
+# without the env CUDA graph, device time per env-step phase, PPO update time (sparse and dense rollout
+# dispatch, captured, bf16), end-to-end training throughput. Reads SUITE_SKIP (space-separated step names) to
+# leave steps out.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
