@@ -44,6 +44,9 @@ step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent 
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
 step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true
+step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
+  --steps 24 --out "$OUT/ppo_train_sparse.json" algorithm.cuda_graph_update=true actor.train_dispatch=sparse \
+  critic.train_dispatch=sparse
 step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
   --cuda-graph --out "$OUT/train_graph.json"
 step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 \

@@ -56,3 +56,5 @@ critic:
   activation: elu
   obs_normalization: false
   expert_group: expert
+  train_dispatch: dense      # dense | sparse, as the actor's
+  inference_dispatch: sparse
