@@ -39,6 +39,15 @@ def pitch_quat(pitch: float, roll: float = 0.0) -> torch.Tensor:
     return torch.tensor([cp * cr, cp * sr, sp * cr, -sp * sr])
 
 
+def orient(s: StepState, env: int, pitch: float, roll: float = 0.0) -> None:
+    """Set the base orientation of one env: its quaternion and the projected gravity the env derives from it."""
+    from faultloco.envs.math import quat_rotate_inverse
+
+    q = pitch_quat(pitch, roll)
+    s.base_quat_w[env] = q
+    s.projected_gravity_b[env] = quat_rotate_inverse(q[None], torch.tensor([[0.0, 0.0, -1.0]]))[0]
+
+
 # ---------------------------------------------------------------- tracking
 
 
@@ -83,13 +92,13 @@ def test_lin_vel_z_and_ang_vel_xy_l2():
 
 def test_orientation_pitch_targets_by_fault():
     s = state(5)
-    s.base_quat_w[0] = pitch_quat(0.1)  # healthy: target 0 -> 0.01
+    orient(s, 0, 0.1)  # healthy: target 0 -> 0.01
     fail_legs(s, 1, [0])  # FL down: target -0.05
-    s.base_quat_w[1] = pitch_quat(-0.05)
+    orient(s, 1, -0.05)
     fail_legs(s, 2, [2])  # RL down: target +0.05
-    s.base_quat_w[2] = pitch_quat(0.05)
+    orient(s, 2, 0.05)
     fail_legs(s, 3, [2, 3])  # rear pair: pitch ignored, roll counts
-    s.base_quat_w[3] = pitch_quat(0.3, roll=0.2)
+    orient(s, 3, 0.3, roll=0.2)
     fail_legs(s, 4, [1])  # FR down (front): target -0.05; pitch 0 -> 0.0025
     assert R.track_orientation_l2(s).tolist() == pytest.approx([0.01, 0.0, 0.0, 0.04, 0.0025], abs=1e-6)
 
@@ -99,7 +108,7 @@ def test_orientation_follows_terrain_pitch():
     # front half 0.04 m higher than the back half -> terrain pitch -atan(0.1) (nose up)
     s.pose_scan_h[:] = torch.tensor([0.0, 0.0, 0.04, 0.04] * 4)
     theta = -math.atan(0.1)
-    s.base_quat_w[0] = pitch_quat(theta)
+    orient(s, 0, theta)
     assert R.track_orientation_l2(s).tolist() == pytest.approx([0.0, theta**2], abs=1e-6)
 
 
@@ -236,6 +245,7 @@ def test_feet_to_hip_distance_zero_at_target_any_yaw():
     s.foot_pos_w[0, :, :2] = s.hip_pos_w[0, :, :2] + outward
     yaw = math.pi / 2  # env 1: heading +y, so body +y is world -x
     s.base_quat_w[1] = torch.tensor([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    s.base_yaw[1] = yaw
     s.foot_pos_w[1, :, :2] = s.hip_pos_w[1, :, :2] + torch.stack((-outward[:, 1], outward[:, 0]), -1)
     assert R.feet_to_hip_distance(s).tolist() == pytest.approx([0.0, 0.0], abs=1e-6)
     s.foot_pos_w[0, 0, :2] = s.hip_pos_w[0, 0, :2]  # FL right under its hip: 0.095 off
@@ -278,6 +288,9 @@ def test_com_support_degenerate_triangle_is_zero():
     s = com_state([(0.1, 0.0)])
     s.foot_pos_w[0, 1:, :2] = torch.tensor([[0.0, 0.0], [0.2, 0.0], [0.4, 0.0]])  # collinear
     assert R.com_support_polygon(s).item() == 0.0
+    assert R.com_support_polygon(s, margin=0.0).item() == 0.0  # on the line: still no support
+    s.com_pos_w[0, :2] = torch.tensor([0.1, 0.1])
+    assert R.com_support_polygon(s, margin=-1.0).item() == 0.0  # any margin: a line holds no CoM
 
 
 # ---------------------------------------------------------------- every term
@@ -430,3 +443,17 @@ def test_bad_config_raises_naming_it(cfg, needle):
 def test_unknown_term_error_lists_valid_names():
     with pytest.raises(ValueError, match="feet_slide"):
         RewardManager({"feet_slid": {"weight": 1.0}}, 1, "cpu", DT)
+
+
+def test_roll_pitch_from_gravity_matches_quaternion_angles():
+    """track_orientation_l2 reads roll and pitch off the projected gravity: the same angles as the quaternion's."""
+    from faultloco.envs.math import quat_rotate_inverse, roll_pitch_from_gravity, roll_pitch_yaw
+
+    q = torch.nn.functional.normalize(torch.randn(4096, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
+    g = quat_rotate_inverse(q, torch.tensor([0.0, 0.0, -1.0]).expand(4096, 3))
+    roll, pitch = roll_pitch_from_gravity(g)
+    roll_q, pitch_q, _ = roll_pitch_yaw(q)
+    wrap = torch.atan2(torch.sin(roll - roll_q), torch.cos(roll - roll_q))  # +pi and -pi are the same roll
+    assert wrap.abs().max() < 1e-4
+    assert (pitch - pitch_q).abs().max() < 2e-3  # asin is steep near +-pi/2: compare away from float rounding
+    assert (pitch - pitch_q).abs().median() < 1e-6

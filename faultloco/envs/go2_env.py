@@ -416,8 +416,8 @@ class FaultLocoEnv(VecEnv):
         s.thigh_pos_w = sim.xpos[:, self._i_thighs]
         s.com_pos_w = sim.subtree_com[:, self._base]
         # one terrain lookup for the feet, the pose scan and the height scan (one set of kernels, not three)
-        yaw = yaw_of(quat)
-        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(self._all_scan_points[None], yaw[:, None])
+        s.base_yaw = yaw_of(quat)
+        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(self._all_scan_points[None], s.base_yaw[:, None])
         heights = self.terrain.height_at(torch.cat((foot_pos[..., :2], scan_xy), dim=1))
         n_pose = self._pose_points.shape[0]
         s.foot_terrain_h = heights[:, :4]

@@ -38,6 +38,18 @@ def roll_pitch_yaw(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     return roll, pitch, yaw
 
 
+def roll_pitch_from_gravity(g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The roll and pitch of :func:`roll_pitch_yaw` from the projected gravity ``g`` = R^T (0, 0, -1) [..., 3].
+
+    ``g`` is minus the third row of R, so roll = atan2(R21, R22) = atan2(-g_y, -g_z) and pitch = asin(-R20) =
+    asin(g_x): the same angles in every orientation, from a vector the state already holds (a handful of kernels
+    instead of the quaternion algebra).
+    """
+    roll = torch.atan2(-g[..., 1], -g[..., 2])
+    pitch = torch.asin(g[..., 0].clamp(-1.0, 1.0))
+    return roll, pitch
+
+
 def yaw_of(q: torch.Tensor) -> torch.Tensor:
     """Heading angle of `q` [..., 4]: the yaw-only frame used by scanners and feet-to-hip distances."""
     w, x, y, z = q.unbind(-1)

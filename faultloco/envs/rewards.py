@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import torch
 
-from faultloco.envs.math import pose_scan_halves, roll_pitch_yaw, rotate_xy, terrain_pitch, yaw_of
+from faultloco.envs.math import pose_scan_halves, roll_pitch_from_gravity, rotate_xy, terrain_pitch
 from faultloco.envs.state import NUM_LEGS, StepState
 
 RewardFn = Callable[..., torch.Tensor]
@@ -117,7 +117,7 @@ def _pitch_offset(s: StepState, offset: float) -> torch.Tensor:
 @reward_term
 def track_orientation_l2(s: StepState, pitch_offset: float = 0.05, max_legs_down_pitch: int = 1) -> torch.Tensor:
     """Note A: (terrain pitch + offset - pitch)^2 + roll^2; the pitch part only while n <= 1."""
-    roll, pitch, _ = roll_pitch_yaw(s.base_quat_w)
+    roll, pitch = roll_pitch_from_gravity(s.projected_gravity_b)
     target = terrain_pitch(s.pose_scan_h) + _pitch_offset(s, pitch_offset)
     pitch_on = (s.num_legs_down <= max_legs_down_pitch).to(pitch.dtype)
     return pitch_on * (target - pitch).square() + roll.square()
@@ -272,7 +272,7 @@ def feet_to_hip_distance(s: StepState, offset_y: float = 0.095, offset_x: float 
     (front legs +x). Non-positive by construction, so its positive weight makes it a penalty.
     """
     rel_w = s.foot_pos_w[..., :2] - s.hip_pos_w[..., :2]  # [N,4,2]
-    rel = rotate_xy(rel_w, -yaw_of(s.base_quat_w)[:, None])
+    rel = rotate_xy(rel_w, -s.base_yaw[:, None])
     target = _const(((offset_x, offset_y), (offset_x, -offset_y), (-offset_x, offset_y), (-offset_x, -offset_y)), rel)
     err = rel - target
     return -(err.norm(dim=-1) * _leg_ok(s)).sum(-1)
@@ -288,16 +288,17 @@ def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _edge_distances(p: torch.Tensor, tri: torch.Tensor) -> torch.Tensor:
-    """Signed distance [N,3] of p [N,2] to each edge of triangles tri [N,3,2], positive inside.
+    """Signed distance [N,3] of p [N,2] to the edge opposite each vertex of triangles tri [N,3,2], positive inside.
 
-    Barycentric coordinate lambda_i times the altitude onto the edge opposite vertex i; nan for a
-    degenerate triangle (callers treat that as outside).
+    Edge i runs from vertex i+1 to vertex i+2; cross(edge, p - start) is twice the area of the sub-triangle on
+    that edge, the three sum to twice the triangle's signed area, and distance = that area / edge length with the
+    triangle's orientation divided out. 0 for a degenerate triangle (callers treat that as outside).
     """
-    a, b, c = tri.unbind(1)
-    area2 = _cross2(b - a, c - a)
-    lam = torch.stack((_cross2(c - b, p - b), _cross2(a - c, p - c), _cross2(b - a, p - a)), -1) / area2[:, None]
-    edge_len = torch.stack(((c - b).norm(dim=-1), (a - c).norm(dim=-1), (b - a).norm(dim=-1)), -1)
-    return lam * area2.abs()[:, None] / edge_len
+    start, end = tri.roll(-1, dims=1), tri.roll(-2, dims=1)
+    edge, rel = end - start, p[:, None, :] - start
+    cross = _cross2(edge, rel)  # [N,3]
+    orientation = cross.sum(-1, keepdim=True).sign()
+    return cross * orientation / edge.norm(dim=-1)
 
 
 @reward_term
@@ -310,7 +311,8 @@ def com_support_polygon(s: StepState, margin: float = 0.03) -> torch.Tensor:
     tri_idx = _const(_TRIANGLES, down_leg, torch.long)[down_leg]  # [N,3]
     tri = torch.gather(s.foot_pos_w[..., :2], 1, tri_idx[..., None].expand(-1, -1, 2))
     dist = _edge_distances(s.com_pos_w[:, :2], tri)
-    inside = (dist >= margin).all(-1) & (s.num_legs_down == 1)  # nan compares False
+    degenerate = (dist == 0).all(-1)  # collinear feet: no support triangle
+    inside = (dist >= margin).all(-1) & ~degenerate & (s.num_legs_down == 1)  # nan compares False
     return inside.to(s.base_pos_w.dtype)
 
 

@@ -28,6 +28,7 @@ class StepState:
     base_lin_vel_b: torch.Tensor  # [N,3]
     base_ang_vel_b: torch.Tensor  # [N,3]
     projected_gravity_b: torch.Tensor  # [N,3]
+    base_yaw: torch.Tensor  # [N] heading (rad)
     imu_lin_acc_b: torch.Tensor  # [N,3]
     joint_pos: torch.Tensor  # [N,12]
     joint_vel: torch.Tensor  # [N,12]
@@ -96,6 +97,7 @@ class StepState:
             base_lin_vel_b=z(3),
             base_ang_vel_b=z(3),
             projected_gravity_b=gravity,
+            base_yaw=z(),
             imu_lin_acc_b=z(3),
             joint_pos=default.expand(n, NUM_JOINTS).clone(),
             joint_vel=z(NUM_JOINTS),
