@@ -84,6 +84,8 @@ def test_height_at_vertices_exact(small):
     # outside the grid: clamped to the edge
     far = torch.tensor([[1e3, 1e3], [-1e3, 0.0]], dtype=torch.float64)
     assert torch.all(t.height_at(far) == 0)
+    with pytest.raises(ValueError, match="float16"):
+        t.height_at(far.half())
 
 
 def test_heights_match_compiled_hfield(small):

@@ -355,6 +355,7 @@ class Terrain:
 
         self.device = torch.device("cpu")
         self._grid = torch.from_numpy(self.heights.copy()).reshape(-1)  # flat [ny*nx]
+        self._make_lookup_consts()
 
         cx = (np.arange(R) + 0.5) * T - 0.5 * R * T
         cy = (np.arange(C) + 0.5) * T - 0.5 * C * T
@@ -370,7 +371,19 @@ class Terrain:
         self.device = torch.device(device)
         self._grid = self._grid.to(self.device)
         self.tile_origins_t = self.tile_origins_t.to(self.device)
+        self._make_lookup_consts()
         return self
+
+    def _make_lookup_consts(self) -> None:
+        """Constants of :meth:`height_at` per query dtype, made once on the device: a captured CUDA graph may
+        not copy host data, so the lookup must not build them per call."""
+        def consts(dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+            lo = torch.tensor((self.x0, self.y0), dtype=dtype, device=self.device)  # grid origin (m)
+            top = torch.tensor((self.nx - 1, self.ny - 1), dtype=dtype, device=self.device)  # last vertex index
+            corners = torch.tensor((0, 1, self.nx, self.nx + 1), device=self.device)  # (0,0) (+x) (+y) (+x+y)
+            return lo, torch.zeros_like(top), top, corners
+
+        self._lookup_consts = {dtype: consts(dtype) for dtype in (torch.float32, torch.float64)}
 
     @property
     def heights_t(self) -> torch.Tensor:
@@ -390,23 +403,22 @@ class Terrain:
         if self._grid.device != xy.device:
             raise ValueError(f"height_at: points on {xy.device} but the terrain grid on {self._grid.device}; "
                              f"call terrain.to(device) once")
-        grid = self._grid
-        u = ((xy[..., 0] - self.x0) / self.h).clamp(0.0, self.nx - 1)
-        v = ((xy[..., 1] - self.y0) / self.h).clamp(0.0, self.ny - 1)
+        # u (along x) and v (along y) in cell units, processed together: one kernel per step, not two
+        if xy.dtype not in self._lookup_consts:
+            raise ValueError(f"height_at: points must be float32 or float64, got {xy.dtype}")
+        lo, zero, top, corners = self._lookup_consts[xy.dtype]
+        uv = ((xy - lo) / self.h).clamp(zero, top)
         # snap coordinates within rounding noise of a grid line onto it, so vertices return their stored
         # height exactly (changes the result by < 1e-4 cell * slope)
-        snap = 2.0 * torch.finfo(u.dtype).eps * max(self.nx, self.ny)
-        u = torch.where((u - u.round()).abs() < snap, u.round(), u)
-        v = torch.where((v - v.round()).abs() < snap, v.round(), v)
-        i = u.floor().clamp(max=self.nx - 2)
-        j = v.floor().clamp(max=self.ny - 2)
-        fx = u - i
-        fy = v - j
-        base = j.long() * self.nx + i.long()
-        h00 = grid[base].to(xy.dtype)
-        h10 = grid[base + 1].to(xy.dtype)  # +x
-        h01 = grid[base + self.nx].to(xy.dtype)  # +y
-        h11 = grid[base + self.nx + 1].to(xy.dtype)
+        snap = 2.0 * torch.finfo(uv.dtype).eps * max(self.nx, self.ny)
+        nearest = uv.round()
+        uv = torch.where((uv - nearest).abs() < snap, nearest, uv)
+        ij = torch.minimum(uv.floor(), top - 1)
+        f = uv - ij
+        fx, fy = f[..., 0], f[..., 1]
+        cell = ij.long()
+        base = cell[..., 1] * self.nx + cell[..., 0]
+        h00, h10, h01, h11 = self._grid[base[..., None] + corners].to(xy.dtype).unbind(-1)
         # lower-right triangle (fx >= fy): (0,0) (1,0) (1,1); upper-left (fx < fy): (0,0) (0,1) (1,1)
         lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)
         upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)
