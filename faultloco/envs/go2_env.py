@@ -373,9 +373,9 @@ class FaultLocoEnv(VecEnv):
 
     def _apply_external_wrench(self) -> None:
         """The episode's constant base-frame wrench, rotated into the world frame for xfrc_applied."""
-        quat = self.sim.qpos[:, 3:7]
-        self.sim.xfrc_applied[:, self._base, 0:3] = quat_rotate(quat, self.ext_force_b)
-        self.sim.xfrc_applied[:, self._base, 3:6] = quat_rotate(quat, self.ext_torque_b)
+        quat = self.sim.qpos[:, 3:7, None].transpose(1, 2)  # [N,1,4]: force and torque in one rotation
+        wrench_b = torch.stack((self.ext_force_b, self.ext_torque_b), dim=1)  # [N,2,3]
+        self.sim.xfrc_applied[:, self._base] = quat_rotate(quat, wrench_b).flatten(1)
 
     # ------------------------------------------------------------------ state
     def _update_state(self, advance_timers: bool) -> None:
@@ -384,9 +384,10 @@ class FaultLocoEnv(VecEnv):
         quat = qpos[:, 3:7]
         s.base_pos_w = qpos[:, 0:3]
         s.base_quat_w = quat
-        s.base_lin_vel_b = quat_rotate_inverse(quat, qvel[:, 0:3])
+        # base velocity and gravity into the base frame in one rotation
+        s.base_lin_vel_b, s.projected_gravity_b = quat_rotate_inverse(
+            quat[:, None], torch.stack((qvel[:, 0:3], self._gravity_w), dim=1)).unbind(1)
         s.base_ang_vel_b = qvel[:, 3:6]
-        s.projected_gravity_b = quat_rotate_inverse(quat, self._gravity_w)
         s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
         s.joint_pos = qpos[:, self._i_qpos]
         joint_vel = qvel[:, self._i_qvel]
