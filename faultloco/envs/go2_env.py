@@ -263,8 +263,7 @@ class FaultLocoEnv(VecEnv):
         self.sim.refresh()
         self.episode_length += 1
         self._update_state(advance_timers=True)
-        self.faults.step(self.episode_length, self.state.joint_pos)
-        self._write_actuator_gains()
+        self.faults.step(self.episode_length, self.state.joint_pos)  # onsets reach the actuator in _reset_envs
         self.commands.update(self.episode_length)
 
         terminated, term_log = self.terminations.compute(self.state)
@@ -483,7 +482,7 @@ class FaultLocoEnv(VecEnv):
         self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
         self.randomizer.sample_reset(mask)
         self._apply_randomization(mask, startup=False)
-        self._write_actuator_gains()
+        self._write_actuator_gains()  # every env: new episodes' gains and this step's fault onsets
         self.commands.reset(mask)
         self.observations.reset(mask)
 
