@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import functools
 import json
 
@@ -38,18 +39,13 @@ class OpCounter(TorchDispatchMode):
             self.by_op[phase][func.name()] += 1
         return func(*args, **(kwargs or {}))
 
-    def wrap(self, owner, name: str, label: str) -> None:
-        fn = getattr(owner, name)
-
-        @functools.wraps(fn)
-        def wrapped(*a, **k):
-            self.stack.append(label)
-            try:
-                return fn(*a, **k)
-            finally:
-                self.stack.pop()
-
-        setattr(owner, name, wrapped)
+    @contextlib.contextmanager
+    def phase(self, label: str):
+        self.stack.append(label)
+        try:
+            yield
+        finally:
+            self.stack.pop()
 
 
 PHASES = [  # (attribute path on the env, label); inner phases are attributed to themselves
@@ -67,6 +63,19 @@ PHASES = [  # (attribute path on the env, label); inner phases are attributed to
 ]
 
 
+def wrap_phases(env, phases, context) -> None:
+    """Run each phase method of ``env`` inside ``context(label)`` (a counter's phase, a profiler range)."""
+    for path, name, label in phases:
+        owner = getattr(env, path) if path else env
+        fn = getattr(owner, name)
+
+        def wrapped(*a, _fn=fn, _label=label, **k):
+            with context(_label):
+                return _fn(*a, **k)
+
+        setattr(owner, name, functools.wraps(fn)(wrapped))
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="go2_rough")
@@ -81,8 +90,7 @@ def main() -> None:
     for _ in range(2):
         env.step(actions())
     counter = OpCounter()
-    for path, name, label in PHASES:
-        counter.wrap(getattr(env, path) if path else env, name, label)
+    wrap_phases(env, PHASES, counter.phase)
     batch = [actions() for _ in range(args.steps)]
     with counter:
         for a in batch:

@@ -20,19 +20,9 @@ from torch.profiler import ProfilerActivity, profile, record_function
 
 from faultloco.envs import make_env
 
-from op_count import PHASES  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
+from op_count import PHASES, wrap_phases  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
 
 EXTRA = [("sim", "step", "physics"), ("sim", "refresh", "kinematics_refresh")]
-
-
-def wrap(owner, name: str, label: str) -> None:
-    fn = getattr(owner, name)
-
-    def wrapped(*a, **k):
-        with record_function(label):
-            return fn(*a, **k)
-
-    setattr(owner, name, wrapped)
 
 
 def main() -> None:
@@ -50,8 +40,7 @@ def main() -> None:
     actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, device=args.device, generator=gen)  # noqa: E731
     for _ in range(5):
         env.step(actions())
-    for path, name, label in PHASES + EXTRA:
-        wrap(getattr(env, path) if path else env, name, label)
+    wrap_phases(env, PHASES + EXTRA, record_function)
     labels = [label for _, _, label in PHASES + EXTRA]
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
     if cuda:

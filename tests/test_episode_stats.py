@@ -18,7 +18,7 @@ class ScriptedEnv:
         self.script = list(script)
         self.faults = SimpleNamespace(pattern=torch.tensor([0, 1]))
         self.commands = SimpleNamespace(command=torch.zeros(2, 3))
-        self.state = SimpleNamespace(base_lin_vel_b=torch.zeros(2, 3))
+        self.state = SimpleNamespace(base_lin_vel_b=torch.zeros(2, 3), base_ang_vel_b=torch.zeros(2, 3))
 
     def step(self, actions):
         reward, done, time_out, vel_x = self.script.pop(0)

@@ -15,6 +15,8 @@ from collections import deque
 import torch
 from rsl_rl.env import VecEnv
 
+from faultloco.eval.rollout import tracking_errors_sq
+
 
 class EpisodeReturnsByClass(VecEnv):
     """Forwards everything to ``env``; additionally records class, return, survival and tracking error of every
@@ -55,9 +57,8 @@ class EpisodeReturnsByClass(VecEnv):
         self._returns += rewards
         done = dones.bool()
         # a done env's state is already its next episode's: its last step does not count (as in faultloco-play)
-        s, cmd = self.env.state, self.env.commands.command
         live = (~done).float()
-        self._err_sq += ((cmd[:, :2] - s.base_lin_vel_b[:, :2]) ** 2).sum(-1) * live
+        self._err_sq += tracking_errors_sq(self.env)[0] * live
         self._err_steps += live
         survived = extras["time_outs"].bool() & done
         self._steps.append((done, self._returns.clone(), cls, survived, self._err_sq.clone(), self._err_steps.clone()))

@@ -69,6 +69,15 @@ def classifier_of(policy):
     return None
 
 
+def tracking_errors_sq(env) -> tuple[torch.Tensor, torch.Tensor]:
+    """Squared command-tracking errors [N] of the env's current state: planar base velocity and yaw rate.
+
+    After ``env.step`` a done env's state is already its next episode's; callers mask those steps out.
+    """
+    s, cmd = env.state, env.commands.command
+    return ((cmd[:, :2] - s.base_lin_vel_b[:, :2]) ** 2).sum(-1), (cmd[:, 2] - s.base_ang_vel_b[:, 2]) ** 2
+
+
 @torch.no_grad()
 def record_rollout(env, policy, steps: int, video_envs: list[int] | tuple = ()) -> Record:
     """Run ``policy`` (eval mode, deterministic) for ``steps`` env steps; everything stays on the device until
@@ -90,9 +99,7 @@ def record_rollout(env, policy, steps: int, video_envs: list[int] | tuple = ()) 
         buf["reward"][t] = rew
         flags["done"][t] = dones.bool()
         flags["time_out"][t] = extras["time_outs"].bool()
-        s, cmd = env.state, env.commands.command
-        buf["vel_err_sq"][t] = ((cmd[:, :2] - s.base_lin_vel_b[:, :2]) ** 2).sum(-1)
-        buf["yaw_err_sq"][t] = (cmd[:, 2] - s.base_ang_vel_b[:, 2]) ** 2
+        buf["vel_err_sq"][t], buf["yaw_err_sq"][t] = tracking_errors_sq(env)
         for i in video_envs:
             qpos[i].append(env.sim.qpos[i].clone())
     np_ = lambda x: x.cpu().numpy()  # noqa: E731
