@@ -180,12 +180,10 @@ class FaultLocoRunner(OnPolicyRunner):
         """rsl-rl's NCCL set-up on CUDA; on CPU (``device == "cpu"`` under torchrun) the same with gloo.
 
         The CPU path runs rsl-rl's own multi-GPU code (parameter broadcast, gradient all-reduce) on a machine
-        without GPUs, e.g. to test it; a process group that already exists is reused, not re-initialised.
+        without GPUs, e.g. to test it; there a process group that already exists is reused.
         """
         world = int(os.getenv("WORLD_SIZE", "1"))
         if world <= 1 or self.device != "cpu":
-            if world > 1 and torch.distributed.is_initialized():
-                raise RuntimeError("a torch.distributed process group already exists; rsl-rl creates its own on CUDA")
             super()._configure_multi_gpu()
             return
         self.gpu_world_size, self.is_distributed = world, True
