@@ -15,6 +15,7 @@ OUT=${OUT:-/tmp/out}
 MINUTES=${MINUTES:-8}
 NUM_ENVS=${NUM_ENVS:-8192}
 AGENTS=${AGENTS:-"moe_large mlp_large"}
+MAX_ITERATIONS=${MAX_ITERATIONS:-20000}
 RUNS=${RUNS_DIR:-/tmp/runs}
 mkdir -p "$OUT" "$RUNS"
 if [[ -z ${GRAPH:-} ]]; then
@@ -51,7 +52,7 @@ if [[ -n ${RESUME:-} ]]; then
   done
 else
   for agent in $AGENTS; do
-    python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations 20000 \
+    python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations "$MAX_ITERATIONS" \
       --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
       "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
