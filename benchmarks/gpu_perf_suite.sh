@@ -42,6 +42,8 @@ step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
   --steps 24 --out "$OUT/ppo_dense.json" actor.inference_dispatch=dense
 step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
+step ppo_fp32 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_fp32.json" algorithm.cuda_graph_update=true algorithm.matmul_precision=highest
 step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \

@@ -188,3 +188,18 @@ def test_mixed_precision_update_tracks_float32(actor: str) -> None:
     for name in ("value", "surrogate", "entropy"):
         assert math.isfinite(loss[name]) and abs(loss[name] - ref[name]) <= 0.05 * max(1.0, abs(ref[name])), name
     assert all(p.dtype == torch.float32 for p in alg.actor.parameters())
+
+
+def test_matmul_precision_is_set_and_checked() -> None:
+    """``algorithm.matmul_precision`` sets torch's float32 matmul precision; a wrong value names the key."""
+    before = torch.get_float32_matmul_precision()
+    try:
+        cfg = small_train_cfg("mlp")
+        cfg["algorithm"]["matmul_precision"] = "medium"
+        build_and_update(cfg, do_update=False)
+        assert torch.get_float32_matmul_precision() == "medium"
+        cfg["algorithm"]["matmul_precision"] = "tf32"
+        with pytest.raises(ValueError, match="algorithm.matmul_precision.*'tf32'"):
+            build_and_update(cfg, do_update=False)
+    finally:
+        torch.set_float32_matmul_precision(before)
