@@ -4,9 +4,13 @@
 #
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
+#   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
 #
-# Both processes share the GPU for the whole budget, so each gets about half of it: the comparison is at
-# equal wall clock and (nearly) equal env steps. GRAPH=true|false sets the env's CUDA-graph capture
+# By default both processes share the GPU for the whole budget, so each gets about half of it: the comparison
+# is at equal wall clock and (nearly) equal env steps. With SOLO=1 the agents train one after the other, each
+# on the whole GPU: the first for MINUTES, the next ones up to the first one's iteration count (equal env
+# steps; MINUTES still caps each). Two processes sharing a card reached only about 64 % of the sum of their
+# solo rates in the third session, so SOLO=1 gets more env steps out of the same device time. GRAPH=true|false sets the env's CUDA-graph capture
 # (default: true only if both /tmp/suite/equiv_{norandom,random}.json, written by gpu_perf_suite.sh, find the
 # captured step as close to the eager one as a second eager run is); PPO_GRAPH=true|false likewise sets the
 # captured PPO update (default: true only if /tmp/suite/ppo_graph.json's losses match /tmp/suite/ppo_sparse.json's).
@@ -56,6 +60,12 @@ else
       --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
       "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
+    if [[ -n ${SOLO:-} ]]; then  # wait for it, then give the next agent the same number of iterations
+      wait "$!"; echo "train $agent: rc $?"; pids=()
+      last=$(ls "$RUNS"/go2_rough/*_"$agent"_pair/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1/' | sort -n | tail -n 1)
+      [[ -n $last ]] && MAX_ITERATIONS=$((last + 1))
+      echo "next agents: --max-iterations $MAX_ITERATIONS"
+    fi
   done
 fi
 for pid in "${pids[@]}"; do wait "$pid"; echo "train pid $pid: rc $?"; done
