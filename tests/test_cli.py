@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -142,6 +143,18 @@ def test_export_onnx_with_metadata(runs, tmp_path):
             "expert_override": np.array([-1], np.int64)}
     actions = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, feed)))["actions"]
     assert actions.shape == (1, 12) and np.isfinite(actions).all()
+
+
+def test_cuda_trained_run_plays_and_exports_on_cpu(runs, tmp_path):
+    """A run trained with the captured PPO update (CUDA only) still plays and exports on a CPU machine."""
+    run = tmp_path / runs["mlp"].name
+    shutil.copytree(runs["mlp"], run)
+    agent = yaml.safe_load((run / "resolved_agent.yaml").read_text())
+    agent["algorithm"]["cuda_graph_update"] = True  # as written by a GPU run
+    (run / "resolved_agent.yaml").write_text(yaml.safe_dump(agent))
+    assert play_cli.main(["--run", str(run), "--num-envs", "4", "--steps", "5", "--device", "cpu", "--name", "c"]) == 0
+    assert export_cli.main(["--run", str(run), "--out", str(tmp_path / "p.onnx")]) == 0
+    assert yaml.safe_load((run / "resolved_agent.yaml").read_text())["algorithm"]["cuda_graph_update"] is True
 
 
 def test_export_mlp_agent(runs):

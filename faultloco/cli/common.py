@@ -7,6 +7,8 @@ writes anything, so a bad input leaves the disk untouched.
 
 from __future__ import annotations
 
+import copy
+
 import datetime
 import json
 import os
@@ -132,6 +134,14 @@ class RunInfo:
     @property
     def task(self) -> str:
         return self.meta.get("task", self.task_cfg.get("name", "task"))
+
+    def inference_agent_cfg(self) -> dict:
+        """The agent config for evaluation and export: training-only device features off, so a run trained
+        with the captured (CUDA-only) PPO update can be played or exported on any device."""
+        cfg = copy.deepcopy(self.agent_cfg)
+        if isinstance(cfg.get("algorithm"), dict) and "cuda_graph_update" in cfg["algorithm"]:
+            cfg["algorithm"]["cuda_graph_update"] = False
+        return cfg
 
 
 def load_run(path: str | Path) -> RunInfo:

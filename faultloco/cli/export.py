@@ -110,7 +110,7 @@ def export(args: argparse.Namespace) -> int:
         raise CLIError(f"--out {str(out)!r} must end in .onnx")
     env = build_env(copy.deepcopy(run.task_cfg), 1, "cpu")
     try:
-        runner = FaultLocoRunner(env, copy.deepcopy(run.agent_cfg), log_dir=None, device="cpu")
+        runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device="cpu")
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"agent config rejected: {e}") from None
     load_policy_checkpoint(runner, ckpt_path, optimizer=False, env_state=False)

@@ -163,7 +163,7 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         raise CLIError(str(e)) from None
     env.observations.noise_enabled = args.eval_noise == "on"
     try:
-        runner = FaultLocoRunner(env, copy.deepcopy(run.agent_cfg), log_dir=None, device=args.device)
+        runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"run {str(run.path)!r}: agent config does not fit the evaluation env: {e}") from None
     infos = load_policy_checkpoint(runner, entry["ckpt_path"], optimizer=False, env_state=False)
