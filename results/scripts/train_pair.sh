@@ -5,12 +5,13 @@
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
 #   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
+#   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them, one at a time, MINUTES each
 #
 # By default both processes share the GPU for the whole budget, so each gets about half of it: the comparison
 # is at equal wall clock and (nearly) equal env steps. With SOLO=1 the agents train one after the other, each
 # on the whole GPU: the first for MINUTES, the next ones up to the first one's iteration count (equal env
-# steps; MINUTES still caps each). Two processes sharing a card reached only about 64 % of the sum of their
-# solo rates in the third session, so SOLO=1 gets more env steps out of the same device time. GRAPH=true|false sets the env's CUDA-graph capture
+# steps; MINUTES still caps each), so their wall-clock times to walk are not halved by a neighbour. (Sharing
+# a card cost about 8 % of the summed solo rates in the third session.) GRAPH=true|false sets the env's CUDA-graph capture
 # (default: true only if both /tmp/suite/equiv_{norandom,random}.json, written by gpu_perf_suite.sh, find the
 # captured step as close to the eager one as a second eager run is); PPO_GRAPH=true|false likewise sets the
 # captured PPO update (default: true only if /tmp/suite/ppo_graph.json's losses match /tmp/suite/ppo_sparse.json's).
@@ -53,6 +54,7 @@ if [[ -n ${RESUME:-} ]]; then
     python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" "task.env.cuda_graph=$GRAPH" \
       "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$name.log" 2>&1 &
     pids+=($!)
+    if [[ -n ${SOLO:-} ]]; then wait "$!"; echo "train $name: rc $?"; pids=(); fi  # one at a time
   done
 else
   for agent in $AGENTS; do
