@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import lzma
 from pathlib import Path
 
 import yaml
@@ -41,3 +42,13 @@ def test_hold_and_unmet(tmp_path):
     run = str(_fake_run(tmp_path))
     assert ttw.time_to_walk(run, vel_rms=0.1, survival=0.95, hold=4)["every_mode_survives"] is None  # only 3 left
     assert ttw.time_to_walk(run, vel_rms=0.01, survival=0.95, hold=1)["healthy_tracking"] is None
+
+
+def test_reads_xz_compressed_events_of_a_committed_run(tmp_path):
+    run = _fake_run(tmp_path)
+    plain = ttw.time_to_walk(str(run), vel_rms=0.1, survival=0.95, hold=2)
+    for events in run.glob("events.out.tfevents.*"):
+        with open(events, "rb") as src, lzma.open(f"{events}.xz", "wb") as dst:
+            dst.write(src.read())
+        events.unlink()
+    assert ttw.time_to_walk(str(run), vel_rms=0.1, survival=0.95, hold=2) == plain

@@ -20,20 +20,33 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import lzma
 import os
+import shutil
+import tempfile
 
 import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 
 def load_scalars(run: str) -> dict[str, dict[int, float]]:
-    """tag -> {iteration: value} over every event file of the run (a resumed run has one per session)."""
+    """tag -> {iteration: value} over every event file of the run (a resumed run has one per session); the
+    xz-compressed events of a committed run (``results/runs/``) are read as they are."""
     out: dict[str, dict[int, float]] = {}
-    for path in sorted(glob.glob(os.path.join(run, "events.out.tfevents.*"))):
-        acc = EventAccumulator(path, size_guidance={"scalars": 0})
-        acc.Reload()
-        for tag in acc.Tags()["scalars"]:
-            out.setdefault(tag, {}).update({e.step: e.value for e in acc.Scalars(tag)})
+    paths = sorted(glob.glob(os.path.join(run, "events.out.tfevents.*")))
+    if not paths:
+        raise SystemExit(f"{run}: no tensorboard event files (events.out.tfevents.*)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for path in paths:
+            if path.endswith(".xz"):
+                plain = os.path.join(tmp, os.path.basename(path)[: -len(".xz")])
+                with lzma.open(path) as src, open(plain, "wb") as dst:
+                    shutil.copyfileobj(src, dst)
+                path = plain
+            acc = EventAccumulator(path, size_guidance={"scalars": 0})
+            acc.Reload()
+            for tag in acc.Tags()["scalars"]:
+                out.setdefault(tag, {}).update({e.step: e.value for e in acc.Scalars(tag)})
     return out
 
 
