@@ -188,3 +188,28 @@ def test_fault_logger_bins_episodes_like_rsl_rl_without_per_step_transfers(tmp_p
     assert torch.allclose(ours.cur_reward_sum, stock.cur_reward_sum)
     assert torch.equal(ours.cur_episode_length, stock.cur_episode_length)
     assert len(ours.ep_extras) == len(stock.ep_extras) == 50
+
+
+def test_fault_logger_waits_for_the_gpu_once_per_rollout(monkeypatch) -> None:  # noqa: ANN001
+    """On CUDA the logger syncs after the rollout's last step only, so rsl-rl's collection time is the GPU's."""
+    from faultloco.runners import FaultLogger
+
+    cfg = {"algorithm": {}, "num_steps_per_env": 4}
+    logger = FaultLogger(log_dir=None, cfg=cfg, env_cfg={}, num_envs=3, is_distributed=False, gpu_world_size=1,
+                         gpu_global_rank=0, device="cpu")
+    logger.writer = object()
+    syncs = []
+    monkeypatch.setattr(torch.cuda, "synchronize", lambda device=None: syncs.append(device))
+    step = lambda: logger.process_env_step(torch.ones(3), torch.zeros(3, dtype=torch.long), {})  # noqa: E731
+    for _ in range(4):
+        step()
+    assert syncs == []  # a CPU logger never syncs
+    logger.flush_finished_episodes()
+    logger.device = "cuda:0"  # as if built on a GPU (the buffers stay on the CPU for this test)
+    counts = []
+    for _ in range(2):  # two iterations: 4 steps, then log() flushes
+        for _ in range(4):
+            step()
+            counts.append(len(syncs))
+        logger.flush_finished_episodes()
+    assert counts == [0, 0, 0, 1, 1, 1, 1, 2] and syncs == ["cuda:0", "cuda:0"]

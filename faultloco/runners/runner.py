@@ -82,6 +82,10 @@ class FaultLogger(Logger):
     which stalls the rollout once per step. Here each step only records ``(done, return, length)`` on the device;
     :meth:`log` moves the whole iteration's finished episodes to the host in one transfer, in the same order, so
     the 100-episode buffers hold exactly what rsl-rl's would. (With RND's intrinsic rewards, rsl-rl's own path.)
+
+    On CUDA it waits for the GPU once per iteration, after the rollout's last step: nothing else in the rollout
+    syncs, so without it the host would stop rsl-rl's collection clock while the GPU is still stepping and
+    count the rest as learning time. With it ``Perf/collection_time`` and ``Perf/learning_time`` are the GPU's.
     """
 
     def __init__(self, *args, **kwargs) -> None:
@@ -103,6 +107,8 @@ class FaultLogger(Logger):
         self._finished.append((done, self.cur_reward_sum.clone(), self.cur_episode_length.clone()))
         self.cur_reward_sum.masked_fill_(done, 0.0)
         self.cur_episode_length.masked_fill_(done, 0.0)
+        if len(self._finished) == self.cfg.get("num_steps_per_env") and torch.device(self.device).type == "cuda":
+            torch.cuda.synchronize(self.device)  # the rollout's end: rsl-rl's collection clock stops next
 
     def flush_finished_episodes(self) -> None:
         """Move the finished episodes recorded since the last call into ``rewbuffer``/``lenbuffer`` (one sync)."""
