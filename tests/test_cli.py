@@ -112,6 +112,16 @@ def test_play_writes_metrics_csv_and_violin(runs):
     assert (out / "violin.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_play_velocity_input_switch(runs):
+    """--velocity-input picks the MoE's base-velocity input for the evaluation and is recorded."""
+    base = ["--run", str(runs["moe"]), "--num-envs", "4", "--steps", "3", "--device", "cpu", "--eval-noise", "off"]
+    assert play_cli.main(base + ["--name", "vdefault"]) == 0
+    assert play_cli.main(base + ["--name", "vtrue", "--velocity-input", "true"]) == 0
+    default, true = (json.loads((runs["moe"] / "eval" / n / "metrics.json").read_text()) for n in ("vdefault", "vtrue"))
+    assert default["velocity_input"] == "estimator" and true["velocity_input"] == "true"
+    assert default["modes"]["no_fail"]["total_reward"] != true["modes"]["no_fail"]["total_reward"]
+
+
 def test_play_compare_two_runs(runs):
     argv = ["--run", str(runs["moe"]), "--compare", str(runs["mlp"]), "--num-envs", "4", "--steps", "10",
             "--device", "cpu", "--name", "cmp", "--eval-noise", "off"]

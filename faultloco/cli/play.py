@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--onset", choices=["reset", "random"], default="reset",
                    help="reset: fault from the first step; random: every faulty episode has a mid-episode onset")
     p.add_argument("--routing", choices=["label", "classifier"], help="MoE expert routing (default: the agent's)")
+    p.add_argument("--velocity-input", choices=["true", "estimator"],
+                   help="MoE base-velocity input: the observed one (true) or the estimator's (default: the agent's)")
     p.add_argument("--eval-noise", choices=["on", "off"], default="on", help="observation and action noise")
     p.add_argument("--detect-k", type=int, default=5, help="steps the correct class must persist to count")
     p.add_argument("--device", help="cuda:0 | cpu (default: cuda:0 if available)")
@@ -174,6 +176,11 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         if args.routing == "classifier" and getattr(policy, "classifier", None) is None:
             raise CLIError(f"run {str(run.path)!r}: --routing classifier but the actor has no fault classifier")
         policy.eval_routing = routing = args.routing
+    velocity_input = getattr(policy, "eval_velocity_input", None)
+    if args.velocity_input is not None and velocity_input is not None:
+        if args.velocity_input == "estimator" and getattr(policy, "estimator", None) is None:
+            raise CLIError(f"run {str(run.path)!r}: --velocity-input estimator but the actor has no velocity estimator")
+        policy.eval_velocity_input = velocity_input = args.velocity_input
     video_envs = []
     if args.video:
         video_envs = args.video_envs or [mode_of_env.index(m) for m in modes]
@@ -192,6 +199,7 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
     result = {
         "run": str(run.path), "label": entry["label"], "agent": run.agent, "task": run.task,
         "checkpoint": entry["ckpt_path"].name, "actor": type(policy).__name__, "routing": routing,
+        "velocity_input": velocity_input,
         "fault_set": env.fault_class_names, "modes": summary,
     }
     clips = {}
@@ -241,7 +249,8 @@ def play(args: argparse.Namespace, argv: list[str] | None) -> int:
     evals = [evaluate_run(entry, args) for entry in runs]
     settings = {
         "command": command_line(PROG, argv), "num_envs": args.num_envs, "steps": args.steps, "seed": args.seed,
-        "onset": args.onset, "eval_noise": args.eval_noise, "routing": args.routing, "detect_k": args.detect_k,
+        "onset": args.onset, "eval_noise": args.eval_noise, "routing": args.routing,
+        "velocity_input": args.velocity_input, "detect_k": args.detect_k,
         "faults": args.faults, "device": args.device, "versions": versions(),
         "reward": "sum of the env reward (x dt) per env over the window, across auto-resets (reference.md §9)",
     }
