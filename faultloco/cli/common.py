@@ -8,7 +8,6 @@ writes anything, so a bad input leaves the disk untouched.
 from __future__ import annotations
 
 import copy
-
 import datetime
 import json
 import os

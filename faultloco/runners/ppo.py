@@ -53,7 +53,7 @@ class FaultPPO(PPO):
         aux_loss_coefs: dict[str, float] | None = None,
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
-        matmul_precision: str = "highest",
+        matmul_precision: str | None = None,
         **ppo_kwargs,
     ) -> None:
         """Args:
@@ -64,12 +64,15 @@ class FaultPPO(PPO):
             graph and replay it for the others (CUDA only; not with recurrent models, RND, symmetry, multi-GPU).
         matmul_precision: torch's float32 matmul precision, set for the whole process
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
-            tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa.
+            tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
+            process's setting as it is (an embedding project's own choice).
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
-        if matmul_precision not in MATMUL_PRECISIONS:
-            raise ValueError(f"algorithm.matmul_precision must be one of {MATMUL_PRECISIONS}, got {matmul_precision!r}")
-        torch.set_float32_matmul_precision(matmul_precision)
+        if matmul_precision is not None:
+            if matmul_precision not in MATMUL_PRECISIONS:
+                raise ValueError(
+                    f"algorithm.matmul_precision must be one of {MATMUL_PRECISIONS}, got {matmul_precision!r}")
+            torch.set_float32_matmul_precision(matmul_precision)
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.cuda_graph_update = bool(cuda_graph_update)
         if self.cuda_graph_update:
