@@ -5,7 +5,7 @@
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
 #   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
-#   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them, one at a time, MINUTES each
+#   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them one at a time, B up to A's count
 #
 # By default both processes share the GPU for the whole budget, so each gets about half of it: the comparison
 # is at equal wall clock and (nearly) equal env steps. With SOLO=1 the agents train one after the other, each
@@ -47,14 +47,22 @@ EOF
 )
 fi
 echo "env.cuda_graph=$GRAPH algorithm.cuda_graph_update=$PPO_GRAPH minutes=$MINUTES"
+latest_iteration() {  # the highest K of the model_K.pt files of the given run directories
+  ls "$@" 2>/dev/null | sed -n 's/^model_\([0-9]*\)\.pt$/\1/p' | sort -n | tail -n 1
+}
 pids=()
 if [[ -n ${RESUME:-} ]]; then
   for run in $RESUME; do
     name=$(basename "$run")
-    python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" "task.env.cuda_graph=$GRAPH" \
-      "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$name.log" 2>&1 &
+    python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" --max-iterations "$MAX_ITERATIONS" \
+      "task.env.cuda_graph=$GRAPH" "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$name.log" 2>&1 &
     pids+=($!)
-    if [[ -n ${SOLO:-} ]]; then wait "$!"; echo "train $name: rc $?"; pids=(); fi  # one at a time
+    if [[ -n ${SOLO:-} ]]; then  # one at a time; the next ones up to this one's iteration count
+      wait "$!"; echo "train $name: rc $?"; pids=()
+      last=$(latest_iteration "$run")
+      [[ -n $last ]] && MAX_ITERATIONS=$((last + 1))
+      echo "next runs: --max-iterations $MAX_ITERATIONS"
+    fi
   done
 else
   for agent in $AGENTS; do
@@ -64,7 +72,7 @@ else
     pids+=($!)
     if [[ -n ${SOLO:-} ]]; then  # wait for it, then give the next agent the same number of iterations
       wait "$!"; echo "train $agent: rc $?"; pids=()
-      last=$(ls "$RUNS"/go2_rough/*_"$agent"_pair/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1/' | sort -n | tail -n 1)
+      last=$(latest_iteration "$RUNS"/go2_rough/*_"$agent"_pair)
       [[ -n $last ]] && MAX_ITERATIONS=$((last + 1))
       echo "next agents: --max-iterations $MAX_ITERATIONS"
     fi
