@@ -5,6 +5,8 @@
 #
 # 1. fig4:          both runs, NUM_ENVS robots split evenly over the four fault modes, faults from reset,
 #                   STEPS policy steps with auto-resets, MoE routed by its own classifier (deployment setting).
+# 1b. fig4_oracle:  the same comparison with the MoE given the paper's oracle inputs: routed by the fault label
+#                   and fed the observed base velocity (the authors' released policies; the MLP is unchanged).
 # 2. route_label:   the MoE routed by the ground-truth fault label instead (same robots, same seed).
 # 3. onset_cls / onset_label: faults start mid-episode (random onset); the classifier's accuracy and detection
 #                   delay, and the reward gap to label routing.
@@ -16,6 +18,8 @@ STEPS=${STEPS:-1000}
 : "${MOE:?set MOE to the MoE run directory}" "${MLP:?set MLP to the MLP run directory}"
 play() { echo "== faultloco-play $*"; python -m faultloco.cli.play "$@" 2>&1 | grep -v "^\s*$" | tail -n 14; }
 play --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS" --name fig4
+play --run "$MOE" --compare "$MLP" --routing label --velocity-input true --num-envs "$NUM_ENVS" --steps "$STEPS" \
+  --name fig4_oracle
 play --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS" --name route_label
 play --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_cls
 play --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_label
