@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import torch
 
+from faultloco.cli.common import write_json
 from faultloco.envs import make_env
 
 QUANTILES = (0.5, 0.9, 0.99)
@@ -80,8 +82,7 @@ def main() -> None:
         print(name, " ".join(f"{s['q50']:.1e}/{s['q90']:.1e}/{s['max']:.1e}" for s in steps[name]))
     print(json.dumps({k: v for k, v in result.items() if k != "per_step"}, indent=1))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+        write_json(Path(args.out), result)  # atomic, the CLIs' writer
 
 
 if __name__ == "__main__":

@@ -15,10 +15,12 @@ import collections
 import contextlib
 import functools
 import json
+from pathlib import Path
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from faultloco.cli.common import write_json
 from faultloco.envs import make_env
 
 
@@ -103,8 +105,7 @@ def main() -> None:
         top = ", ".join(f"{op} {n / args.steps:.0f}" for op, n in counter.by_op[phase].most_common(args.top))
         print(f"{phase}: {top}")
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+        write_json(Path(args.out), result)  # atomic, the CLIs' writer
 
 
 if __name__ == "__main__":

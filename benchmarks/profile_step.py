@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile, record_function
 
+from faultloco.cli.common import write_json
 from faultloco.envs import make_env
 
 from op_count import PHASES, wrap_phases  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
@@ -67,8 +69,7 @@ def main() -> None:
     }
     print(json.dumps(result, indent=1))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+        write_json(Path(args.out), result)  # atomic, the CLIs' writer
 
 
 if __name__ == "__main__":

@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import torch
 
+from faultloco.cli.common import write_json
 from faultloco.config import load_named
 from faultloco.envs import make_env
 from faultloco.runners import FaultLocoRunner
@@ -63,8 +65,7 @@ def main() -> None:
     }
     print(json.dumps({k: v for k, v in result.items() if k != "iterations"}))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+        write_json(Path(args.out), result)  # atomic, the CLIs' writer
 
 
 if __name__ == "__main__":

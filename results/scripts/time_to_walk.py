@@ -24,9 +24,12 @@ import lzma
 import os
 import shutil
 import tempfile
+from pathlib import Path
 
 import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from faultloco.cli.common import write_json
 
 
 def load_scalars(run: str) -> dict[str, dict[int, float]]:
@@ -107,8 +110,7 @@ def main() -> None:
     results = [time_to_walk(r, args.vel_rms, args.survival, args.hold) for r in args.runs]
     print(json.dumps(results, indent=1))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=1)
+        write_json(Path(args.out), results)  # atomic, the CLIs' writer
 
 
 if __name__ == "__main__":
