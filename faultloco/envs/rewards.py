@@ -312,7 +312,7 @@ def com_support_polygon(s: StepState, margin: float = 0.03) -> torch.Tensor:
     tri = torch.gather(s.foot_pos_w[..., :2], 1, tri_idx[..., None].expand(-1, -1, 2))
     dist = _edge_distances(s.com_pos_w[:, :2], tri)
     degenerate = (dist == 0).all(-1)  # collinear feet: no support triangle
-    inside = (dist >= margin).all(-1) & ~degenerate & (s.num_legs_down == 1)  # nan compares False
+    inside = (dist >= margin).all(-1) & ~degenerate & (s.num_legs_down == 1)  # ~degenerate matters for margin <= 0
     return inside.to(s.base_pos_w.dtype)
 
 
