@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Unpack a committed run (results/runs/<session>/<run>: configs, run.json, xz-compressed checkpoint and
+# Unpack a committed run (results/runs/<pair>/<run>: configs, run.json, xz-compressed checkpoint and
 # tensorboard events) into a run directory that faultloco-train --resume and faultloco-play --run accept.
 #
-#   bash results/scripts/restore_run.sh results/runs/2026-12-13_h200_solo4/<run> [DEST]   # prints DEST
+#   bash results/scripts/restore_run.sh results/runs/go2_rough_pair_seed42/<run> [DEST]   # prints DEST
 set -euo pipefail
 src=${1:?usage: restore_run.sh RUN [DEST]}
 [[ -f $src/run.json ]] || { echo "restore_run.sh: $src has no run.json; is it a committed run?" >&2; exit 2; }
