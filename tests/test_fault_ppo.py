@@ -164,6 +164,15 @@ def test_cuda_graph_update_refuses_cpu() -> None:
         build_and_update(cfg, do_update=False)
 
 
+def test_cuda_graph_update_refuses_sparse_train_dispatch() -> None:
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"]["cuda_graph_update"] = True
+    cfg["actor"]["train_dispatch"] = "sparse"
+    with pytest.raises(ValueError, match=r"actor\.train_dispatch=sparse \(use dense\)") as err:
+        build_and_update(cfg, do_update=False)
+    assert "critic.train_dispatch" not in str(err.value)  # the critic kept dense dispatch
+
+
 def test_learning_rate_survives_checkpoint_round_trip() -> None:
     alg, _ = build_and_update(small_train_cfg("moe"))
     alg.learning_rate = 3.3e-4

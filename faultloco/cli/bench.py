@@ -12,7 +12,6 @@ and their ratio. Policy steps/s = envs x env steps per second (one env step = ``
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -176,8 +175,11 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
     }
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump({"meta": meta, "results": rows}, f, indent=2)
+        from pathlib import Path
+
+        from faultloco.cli.common import write_json
+
+        write_json(Path(args.out), {"meta": meta, "results": rows})
     return 0
 
 

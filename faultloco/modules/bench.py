@@ -23,7 +23,7 @@ from tensordict import TensorDict
 
 from rsl_rl.utils import resolve_callable
 
-__all__ = ["benchmark_ppo_update", "load_agent_cfg", "synthetic_obs"]
+__all__ = ["benchmark_ppo_update", "filled_ppo", "load_agent_cfg", "synthetic_obs"]
 
 
 def load_agent_cfg(name: str) -> dict:
@@ -87,7 +87,7 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize(device)
 
 
-def benchmark_ppo_update(
+def filled_ppo(
     agent_cfg: dict,
     policy_dim: int = 216,
     estimator_dim: int = 240,
@@ -98,15 +98,12 @@ def benchmark_ppo_update(
     num_envs: int = 16384,
     num_steps: int = 24,
     device: str = "cpu",
-    repeats: int = 3,
-    warmup: int = 1,
     seed: int = 0,
-) -> dict:
-    """Median / mean wall time of ``alg.update()`` (seconds) and of one rollout ``alg.act`` step.
+):
+    """The agent's algorithm with a rollout of synthetic observations stored and its returns computed.
 
-    Returns a dict with ``update_s`` (median), ``update_mean_s``, ``update_times_s``, ``act_step_s`` (median over
-    the rollout), ``samples_per_s`` (num_envs * num_steps * epochs / update_s), ``actor_params``,
-    ``critic_params``, ``loss`` (the last loss dict) and the sizes used.
+    Returns ``(alg, act_times_s)``: ``alg.update()`` is ready to run (repeatedly: it only rewinds the storage),
+    and ``act_times_s`` holds the wall time of each rollout ``alg.act`` step.
     """
     from faultloco.runners.runner import fill_model_cfg_from_env
 
@@ -137,6 +134,32 @@ def benchmark_ppo_update(
             dones = (torch.rand(num_envs, generator=gen, device=device) < 0.02).long()
             alg.process_env_step(obs, rewards, dones, {"time_outs": torch.zeros_like(dones)})
         alg.compute_returns(obs)
+    return alg, act_times
+
+
+def benchmark_ppo_update(
+    agent_cfg: dict,
+    policy_dim: int = 216,
+    estimator_dim: int = 240,
+    critic_dim: int = 300,
+    num_actions: int = 12,
+    num_experts: int = 4,
+    num_fault_classes: int = 4,
+    num_envs: int = 16384,
+    num_steps: int = 24,
+    device: str = "cpu",
+    repeats: int = 3,
+    warmup: int = 1,
+    seed: int = 0,
+) -> dict:
+    """Median / mean wall time of ``alg.update()`` (seconds) and of one rollout ``alg.act`` step.
+
+    Returns a dict with ``update_s`` (median), ``update_mean_s``, ``update_times_s``, ``act_step_s`` (median over
+    the rollout), ``samples_per_s`` (num_envs * num_steps * epochs / update_s), ``actor_params``,
+    ``critic_params``, ``loss`` (the last loss dict) and the sizes used.
+    """
+    alg, act_times = filled_ppo(agent_cfg, policy_dim, estimator_dim, critic_dim, num_actions, num_experts,
+                                num_fault_classes, num_envs, num_steps, device, seed)  # fmt: skip
 
     times = []
     loss = {}

@@ -290,6 +290,10 @@ class FaultPPO(PPO):
             reasons.append("symmetry augmentation")
         if self.is_multi_gpu:
             reasons.append("multi-GPU")
+        for name, model in (("actor", self.actor), ("critic", self.critic)):
+            if getattr(model, "train_dispatch", None) == "sparse":
+                # sparse dispatch sizes each expert's batch with nonzero(): a host sync, data-dependent shapes
+                reasons.append(f"{name}.train_dispatch=sparse (use dense)")
         if reasons:
             raise ValueError(f"cuda_graph_update is not supported with: {', '.join(reasons)}")
 
