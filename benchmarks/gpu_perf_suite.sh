@@ -6,8 +6,9 @@
 #
 # Steps: graph equivalence (deterministic, then with randomization and resets), env throughput with and
 # without the env CUDA graph, device time per env-step phase, PPO update time (sparse and dense rollout
-# dispatch, captured, bf16), end-to-end training throughput. Reads SUITE_SKIP (space-separated step names) to
-# leave steps out.
+# dispatch, captured, bf16, eager sparse training dispatch; a kernel profile of the update), end-to-end training
+# throughput. Reads SUITE_SKIP (space-separated step names) to leave steps out. The JSON and logs end up in
+# one tarball, $OUT/suite.tgz (the device returns a limited number of files).
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -47,8 +48,12 @@ step ppo_fp32 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
 step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
-  --steps 24 --out "$OUT/ppo_train_sparse.json" algorithm.cuda_graph_update=true actor.train_dispatch=sparse \
-  critic.train_dispatch=sparse
+  --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
+# kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)
+step profile_ppo 120 python benchmarks/profile_ppo.py --agent moe_large mlp_large --num-envs 16384 --steps 24 \
+  --out "$OUT/profile_ppo.json"
+step profile_ppo_bf16 120 python benchmarks/profile_ppo.py --agent moe_large --num-envs 16384 --steps 24 \
+  --out "$OUT/profile_ppo_bf16.json" algorithm.use_mixed_precision=true
 step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
   --cuda-graph --out "$OUT/train_graph.json"
 step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 \
@@ -63,4 +68,6 @@ for cfg in "48 160" "48 128" "32 128"; do
     sim.on_overflow=raise
 done
 cp "$OUT"/*.json /tmp/suite/ 2>/dev/null
-echo "== suite done at $(date +%T)"
+# one tarball: the device returns only a limited number of files from $OUT
+(cd "$OUT" && tar czf suite.tgz --exclude suite.tgz -- *.json *.log 2>/dev/null && rm -f -- *.json *.log)
+echo "== suite done at $(date +%T): results in $OUT/suite.tgz"

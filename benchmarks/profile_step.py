@@ -4,10 +4,12 @@
 
 Runs the eager env step (``env.cuda_graph=false``, so every phase is its own stretch of launches) under
 ``torch.profiler`` with one ``record_function`` range per phase (the phases of ``benchmarks/op_count.py``, plus
-the physics and the kinematics refresh). For each phase it reports the device time of the kernels launched inside
-it, per env step: the time that phase costs in the captured step, where launch overhead is gone. Kernels that the
-profiler cannot tie to a range (MuJoCo-Warp's launch through the driver API) are listed by name under
-``top_kernels``. On CPU it reports CPU time instead (useful only as a smoke test).
+the physics and the kinematics refresh). For each phase it reports the device time the profiler gives the range,
+per env step. On CUDA a range is also a GPU annotation spanning its kernels, so this may be the phase's GPU span
+(idle gaps included) rather than its kernel sum; ``all_kernels_ms`` is the kernel sum over the whole step (the
+ranges left out) and ``kernel_launches_per_step`` the kernel count. Kernels are also listed by name under
+``top_kernels`` (MuJoCo-Warp launches through the driver API, so its kernels belong to no torch op). On CPU it
+reports CPU time instead (useful only as a smoke test).
 """
 
 from __future__ import annotations
@@ -55,15 +57,17 @@ def main() -> None:
     events = prof.key_averages()
     attr = "device_time_total" if cuda else "cpu_time_total"
     per_phase = {e.key: getattr(e, attr) / args.steps / 1e3 for e in events if e.key in labels}
-    kernels = sorted((e for e in events if cuda and e.device_type.name == "CUDA"),
-                     key=lambda e: -getattr(e, attr))[: args.top]
-    total_device = sum(getattr(e, attr) for e in events if cuda and e.device_type.name == "CUDA")
+    # the phase ranges show up as device events too (their GPU span): keep them out of the kernel list and sum
+    all_kernels = [e for e in events if cuda and e.device_type.name == "CUDA" and e.key not in labels]
+    kernels = sorted(all_kernels, key=lambda e: -getattr(e, attr))[: args.top]
+    total_device = sum(getattr(e, attr) for e in all_kernels)
     result = {
         "task": args.task, "num_envs": args.num_envs, "steps": args.steps,
         "device": torch.cuda.get_device_name() if cuda else "cpu",
         "unit": "ms per env step (" + ("kernel time on the device" if cuda else "CPU time") + ")",
         "per_phase_ms": dict(sorted(per_phase.items(), key=lambda kv: -kv[1])),
         "all_kernels_ms": total_device / args.steps / 1e3 if cuda else None,
+        "kernel_launches_per_step": sum(e.count for e in all_kernels) / args.steps if cuda else None,
         "top_kernels": [{"name": e.key[:120], "ms_per_step": getattr(e, attr) / args.steps / 1e3, "calls": e.count}
                         for e in kernels],
     }

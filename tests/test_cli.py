@@ -15,7 +15,8 @@ import yaml
 from faultloco.cli import export as export_cli
 from faultloco.cli import play as play_cli
 from faultloco.cli import train as train_cli
-from faultloco.cli.common import list_checkpoints
+from faultloco.cli import bench as bench_cli
+from faultloco.cli.common import device_name, list_checkpoints
 
 FAST = ["agent.num_steps_per_env=8", "agent.algorithm.num_mini_batches=2"]
 EPOCHS, MINI_BATCHES = 5, 2  # agent.algorithm.num_learning_epochs (config), num_mini_batches (FAST)
@@ -70,6 +71,7 @@ def test_resume_continues_iterations_and_optimizer(runs, capsys):
     meta = json.loads((run / "run.json").read_text())
     assert len(meta["sessions"]) == 2 and meta["sessions"][1]["resumed_from"] == "model_1.pt"
     assert meta["sessions"][1]["start_iteration"] == 2
+    assert meta["sessions"][1]["device_name"] == device_name("cpu") != ""  # which machine made the numbers
     out = capsys.readouterr().out
     assert "[faultloco] it 2/2" in out and "steps/s" in out and "LH+RH" in out
 
@@ -101,6 +103,7 @@ def test_play_writes_metrics_csv_and_violin(runs):
     out = run / "eval" / "e1"
     metrics = json.loads((out / "metrics.json").read_text())
     assert list(metrics["modes"]) == ["no_fail", "LF", "LH", "LH+RH"]
+    assert metrics["device"] == "cpu" and metrics["device_name"] == device_name("cpu")
     for mode, m in metrics["modes"].items():
         assert m["num_envs"] == 2 and 0.0 <= m["survival_rate"] <= 1.0
         assert 0.0 <= m["classification_accuracy"] <= 1.0 and m["vel_rms_xy"] >= 0
@@ -291,3 +294,15 @@ def test_multi_gpu_rank_settings(monkeypatch):
     assert train_cli._rank_device(None) == "cuda:1"
     with pytest.raises(CLIError, match="cuda:1"):
         train_cli._rank_device("cuda:0")
+
+
+def test_bench_ppo_writes_its_json(tmp_path):
+    out = tmp_path / "ppo.json"
+    argv = ["--ppo", "--agent", "mlp_large", "--num-envs", "16", "--steps", "2", "--repeats", "1", "--device", "cpu",
+            "--out", str(out)]
+    assert bench_cli.main(argv) == 0
+    data = json.loads(out.read_text())
+    assert data["meta"]["device"] == device_name("cpu") and data["meta"]["command"].startswith("faultloco-bench --ppo")
+    (row,) = data["results"]
+    assert row["agent"] == "mlp_large" and row["num_envs"] == 16 and row["update_ms"] > 0
+    assert [p.name for p in tmp_path.iterdir()] == ["ppo.json"]  # written atomically: no temporary file left

@@ -12,22 +12,18 @@ and their ratio. Policy steps/s = envs x env steps per second (one env step = ``
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import time
+from pathlib import Path
 
 import torch
+
+from faultloco.cli.common import device_name, write_json
 
 
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-
-
-def _device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return platform.processor() or platform.machine()
 
 
 def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, overrides: list[str]) -> dict:
@@ -170,15 +166,11 @@ def main(argv: list[str] | None = None) -> int:
                 "env_over_bare", "first_step_s"]
     _print_table(rows, keys)
     meta = {
-        "device": _device_name(torch.device(args.device)),
+        "device": device_name(args.device),
         "command": " ".join(["faultloco-bench"] + (argv if argv is not None else sys.argv[1:])),
         "torch": torch.__version__,
     }
     if args.out:
-        from pathlib import Path
-
-        from faultloco.cli.common import write_json
-
         write_json(Path(args.out), {"meta": meta, "results": rows})
     return 0
 

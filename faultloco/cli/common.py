@@ -100,6 +100,16 @@ def check_device(device: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- run dirs
+def device_name(device: str) -> str:
+    """The card's (or CPU's) name, for result files: "cuda:0" says nothing about which GPU produced a number."""
+    import torch
+
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return torch.cuda.get_device_name(dev)
+    return platform.processor() or platform.machine()
+
+
 def timestamp() -> str:
     return datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
 

@@ -28,6 +28,7 @@ from faultloco.cli.common import (
     check_num_envs,
     command_line,
     default_device,
+    device_name,
     find_checkpoint,
     load_policy_checkpoint,
     load_run,
@@ -251,7 +252,8 @@ def play(args: argparse.Namespace, argv: list[str] | None) -> int:
         "command": command_line(PROG, argv), "num_envs": args.num_envs, "steps": args.steps, "seed": args.seed,
         "onset": args.onset, "eval_noise": args.eval_noise, "routing": args.routing,
         "velocity_input": args.velocity_input, "detect_k": args.detect_k,
-        "faults": args.faults, "device": args.device, "versions": versions(),
+        "faults": args.faults, "device": args.device, "device_name": device_name(args.device),
+        "versions": versions(),
         "reward": "sum of the env reward (x dt) per env over the window, across auto-resets (reference.md §9)",
     }
     # -- everything evaluated: write

@@ -32,6 +32,7 @@ from faultloco.cli.common import (
     check_num_envs,
     command_line,
     default_device,
+    device_name,
     find_checkpoint,
     git_revision,
     load_policy_checkpoint,
@@ -216,6 +217,7 @@ def _write_run_files(plan: dict, argv: list[str] | None) -> None:
         "agent_overrides": plan["agent_overrides"],
         "num_envs": plan["num_envs"],
         "device": plan["device"],
+        "device_name": device_name(plan["device"]),
         "git_rev": git_revision(),
         "host": os.uname().nodename if hasattr(os, "uname") else None,
     }
