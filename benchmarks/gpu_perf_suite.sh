@@ -39,8 +39,10 @@ for n in 4096 16384; do  # device time per phase of the eager step (what each ph
 done
 step ppo_sparse 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_sparse.json"
+# rollout act without the sparse dispatch's per-expert host syncs (all heads in two matmuls); compare with ppo_graph
 step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
-  --steps 24 --out "$OUT/ppo_dense.json" actor.inference_dispatch=dense
+  --steps 24 --out "$OUT/ppo_dense.json" algorithm.cuda_graph_update=true actor.inference_dispatch=dense \
+  critic.inference_dispatch=dense
 step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
 step ppo_fp32 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \

@@ -17,13 +17,16 @@ the captured update runs the same kernels without the launch gaps. Reports, per 
   (a span, not a kernel sum: it includes any idle gaps).
 
 The overrides are the agent's (``algorithm.matmul_precision=highest``, ``algorithm.use_mixed_precision=true``, ...).
-On CPU it reports CPU times instead (a smoke test only).
+On CPU it reports CPU times instead (a smoke test only). ``--count-ops`` instead counts the non-view ATen ops of one
+update (forward and backward; each is at least one kernel on the GPU), which runs anywhere::
+
+    python benchmarks/profile_ppo.py --count-ops --agent moe_large mlp_large --num-envs 64 --device cpu
 """
 
 from __future__ import annotations
 
 import argparse
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import torch
@@ -78,6 +81,24 @@ def annotate_forwards(model: torch.nn.Module, owner: str, labels: list[str]) -> 
 
         handles += [child.register_forward_pre_hook(enter), child.register_forward_hook(leave)]
     return handles
+
+
+def count_update_ops(agent: str, num_envs: int, steps: int, device: str, top: int, overrides: list[str]) -> dict:
+    """Non-view ATen ops of one eager update, in total, per mini-batch and by op name."""
+    from op_count import OpCounter  # benchmarks/ is on sys.path when this file runs
+
+    cfg = apply_overrides(load_named("agent", agent), overrides, source=f"agent {agent!r}")
+    cfg["algorithm"]["cuda_graph_update"] = False
+    alg, _ = filled_ppo(cfg, num_envs=num_envs, num_steps=steps, device=device, **ROUGH_DIMS)
+    alg.update()
+    counter = OpCounter()
+    with counter:
+        alg.update()
+    total = sum(counter.kernels.values())
+    by_op = sum(counter.by_op.values(), start=Counter())
+    mini_batches = alg.num_learning_epochs * alg.num_mini_batches
+    return {"agent": agent, "overrides": overrides, "ops_per_update": total, "mini_batches": mini_batches,
+            "ops_per_mini_batch": total / mini_batches, "top_ops": by_op.most_common(top)}
 
 
 def profile_update(agent: str, num_envs: int, steps: int, device: str, top: int, overrides: list[str]) -> dict:
@@ -142,9 +163,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=24, help="rollout length")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--top", type=int, default=20)
+    p.add_argument("--count-ops", action="store_true", help="count the update's ATen ops instead of profiling")
     p.add_argument("--out", default=None)
     p.add_argument("overrides", nargs="*", help="agent config overrides key.sub=value")
     args = p.parse_args(argv)
+    if args.count_ops:
+        results = [count_update_ops(a, args.num_envs, args.steps, args.device, args.top, args.overrides)
+                   for a in args.agent]  # fmt: skip
+        for r in results:
+            print(f"== {r['agent']}: {r['ops_per_update']} ops per update, {r['ops_per_mini_batch']:.0f} per mini-batch")
+            print("   " + ", ".join(f"{name} {n}" for name, n in r["top_ops"]))
+        if args.out:
+            write_json(Path(args.out), {"results": results})
+        return
     results = [profile_update(a, args.num_envs, args.steps, args.device, args.top, args.overrides) for a in args.agent]
     for r in results:
         print(f"== {r['agent']}: kernels {r['kernels_ms']} ms/update in {r['kernel_launches']} launches; "

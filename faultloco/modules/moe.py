@@ -33,8 +33,9 @@ observation (classifier / scheduled / estimator), the actor records its rollout 
 observation keys, and in training mode the actor reuses a recorded decision found in the obs. So the update
 re-evaluates exactly the distribution that generated the action.
 
-Dispatch. With autograd on (training), ``train_dispatch="dense"`` runs every head on every sample and weights
-them by the one-hot (every expert parameter gets a gradient, exactly 0 for unselected experts: DDP-safe);
+Dispatch. With autograd on (training), ``train_dispatch="dense"`` runs every head on every sample and keeps the
+routed head's output (every expert parameter gets a gradient, exactly 0 for unselected experts: DDP-safe); heads
+of one hidden layer are evaluated together, in two matmuls (stacked hidden layers, block-diagonal output layers);
 ``"sparse"`` runs each head on its own samples and touches the parameters of empty experts with a zero term
 (also DDP-safe). Without autograd or in eval mode, ``inference_dispatch="sparse"`` (default) groups samples by
 expert and runs each head on its subset only (C_active = C_enc + C_k per sample); ``"dense"`` avoids the
@@ -110,6 +111,28 @@ class ExpertHead(nn.Module):
         if self.full:
             return y
         return y.new_zeros(y.shape[0], self.out_dim).index_copy(1, self.joints, y)
+
+    def full_output_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The last layer's weight ``[out_dim, H]`` and bias ``[out_dim]``, zero rows for joints it does not drive."""
+        last = self.mlp[-1]
+        if self.full:
+            return last.weight, last.bias
+        weight = last.weight.new_zeros(self.out_dim, last.in_features).index_copy(0, self.joints, last.weight)
+        return weight, last.bias.new_zeros(self.out_dim).index_copy(0, self.joints, last.bias)
+
+
+def _grouped_heads(experts: nn.ModuleList) -> bool:
+    """True if every head is ``Linear -> activation -> Linear`` with one activation type and one hidden width,
+    the shape :meth:`_MoEBase._mix_dense_grouped` evaluates in two matmuls."""
+    shapes = set()
+    for head in experts:
+        layers = list(head.mlp)
+        if len(layers) != 3 or not isinstance(layers[0], nn.Linear) or not isinstance(layers[2], nn.Linear):
+            return False
+        if layers[0].bias is None or layers[2].bias is None:
+            return False
+        shapes.add((type(layers[1]), repr(layers[1]), layers[0].in_features, layers[0].out_features))
+    return len(shapes) == 1
 
 
 def _flatten_lead(x: torch.Tensor, trailing: int = 1) -> tuple[torch.Tensor, torch.Size]:
@@ -191,6 +214,8 @@ class _MoEBase(nn.Module):
     def mix_experts(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
         """Output of the selected expert per sample. ``z`` [B, L], ``expert`` [B] long -> [B, output_dim]."""
         if not self._use_sparse():
+            if _grouped_heads(self.experts):
+                return self._mix_dense_grouped(z, expert)
             onehot = F.one_hot(expert, self.num_experts)
             out = None
             for k, head in enumerate(self.experts):
@@ -213,6 +238,24 @@ class _MoEBase(nn.Module):
                 out = out.to(y.dtype)
                 out.index_copy_(0, idx, y)
         return out
+
+    def _mix_dense_grouped(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+        """Dense dispatch with every head evaluated at once: two matmuls instead of two per head.
+
+        The heads' hidden layers are stacked into one ``[K*H, L]`` matmul, and their output layers (each scattered
+        to its joints) into one block-diagonal ``[K*out, K*H]`` matmul whose off-diagonal blocks are exact zeros.
+        The parameters stay the heads' own (checkpoints unchanged), so each gets exactly the gradient of the
+        per-head loop; only the float summation order differs.
+        """
+        heads = list(self.experts)
+        first = [h.mlp[0] for h in heads]
+        hidden = heads[0].mlp[1](
+            F.linear(z, torch.cat([lin.weight for lin in first]), torch.cat([lin.bias for lin in first]))
+        )
+        weights, biases = zip(*(h.full_output_layer() for h in heads))
+        y = F.linear(hidden, torch.block_diag(*weights), torch.cat(biases))
+        y = y.view(z.shape[0], self.num_experts, self.output_dim)
+        return y.gather(1, expert.view(-1, 1, 1).expand(-1, 1, self.output_dim)).squeeze(1)
 
     # -- rsl-rl contract: recurrent no-ops -----------------------------------------------------------------
     def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
