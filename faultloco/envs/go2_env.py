@@ -262,7 +262,7 @@ class FaultLocoEnv(VecEnv):
         self._sanitize(nonfinite)
         self.sim.refresh()
         self.episode_length += 1
-        self._update_state(advance_timers=True)
+        self._update_state(advance_timers=True, height_scan=False)
         self.faults.step(self.episode_length, self.state.joint_pos)  # onsets reach the actuator in _reset_envs
         self.commands.update(self.episode_length)
 
@@ -377,7 +377,10 @@ class FaultLocoEnv(VecEnv):
         self.sim.xfrc_applied[:, self._base] = quat_rotate(quat, wrench_b).flatten(1)
 
     # ------------------------------------------------------------------ state
-    def _update_state(self, advance_timers: bool) -> None:
+    def _update_state(self, advance_timers: bool, height_scan: bool = True) -> None:
+        """Refresh ``self.state`` from the simulation. ``height_scan=False`` leaves ``height_scan_h`` as it is:
+        only observations read it, and they are computed after the post-reset pass, so the pass before the
+        rewards skips 169 of its 189 terrain lookups per robot."""
         s, sim, ix = self.state, self.sim, self.index
         qpos, qvel = sim.qpos, sim.qvel
         quat = qpos[:, 3:7]
@@ -417,12 +420,14 @@ class FaultLocoEnv(VecEnv):
         s.com_pos_w = sim.subtree_com[:, self._base]
         # one terrain lookup for the feet, the pose scan and the height scan (one set of kernels, not three)
         s.base_yaw = yaw_of(quat)
-        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(self._all_scan_points[None], s.base_yaw[:, None])
-        heights = self.terrain.height_at(torch.cat((foot_pos[..., :2], scan_xy), dim=1))
         n_pose = self._pose_points.shape[0]
+        with_scan = height_scan and self._scan_points.shape[0] > 0
+        points = self._all_scan_points if with_scan else self._all_scan_points[:n_pose]
+        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(points[None], s.base_yaw[:, None])
+        heights = self.terrain.height_at(torch.cat((foot_pos[..., :2], scan_xy), dim=1))
         s.foot_terrain_h = heights[:, :4]
         s.pose_scan_h = heights[:, 4 : 4 + n_pose]
-        if self._scan_points.shape[0] > 0:
+        if with_scan:
             s.height_scan_h = heights[:, 4 + n_pose :]
 
         f = self.faults

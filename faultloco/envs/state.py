@@ -54,7 +54,7 @@ class StepState:
     body_contact: torch.Tensor  # [N,13] bool
     com_pos_w: torch.Tensor  # [N,3]
     pose_scan_h: torch.Tensor  # [N,16]
-    height_scan_h: torch.Tensor  # [N,M]
+    height_scan_h: torch.Tensor  # [N,M]; sampled after the resets only: observations may read it, rewards may not
     joint_health: torch.Tensor  # [N,12]
     leg_ok: torch.Tensor  # [N,4] bool
     num_legs_down: torch.Tensor  # [N] long
