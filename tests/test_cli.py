@@ -60,10 +60,17 @@ def test_train_writes_a_run_directory(runs):
     assert any(p.name.startswith("events.out.tfevents") for p in run.iterdir())
 
 
-def test_resume_continues_iterations_and_optimizer(runs, capsys):
+def test_resume_continues_iterations_and_optimizer(runs, capsys, monkeypatch):
+    from faultloco.runners import FaultLocoRunner
+
     run = runs["mlp"]
     before = torch.load(run / "model_1.pt", weights_only=False)
+    learn_kwargs = []
+    learn = FaultLocoRunner.learn
+    monkeypatch.setattr(FaultLocoRunner, "learn", lambda self, *a, **k: learn_kwargs.append(k) or learn(self, *a, **k))
     assert train_cli.main(["--resume", str(run), "--max-iterations", "3", "--device", "cpu"]) == 0
+    # the simulation restarts at the spawns: episode phases are spread again, or every time-out falls on one step
+    assert learn_kwargs == [{"init_at_random_ep_len": True}]
     after = torch.load(run / "model_2.pt", weights_only=False)
     assert after["iter"] == 2  # one more iteration, numbered as in a single run
     # Adam's step count continues from the checkpoint (a fresh optimizer would restart at EPOCHS * MINI_BATCHES)

@@ -242,7 +242,9 @@ def train(args: argparse.Namespace, argv: list[str] | None) -> int:
     hook = ProgressHook(runner, stats, plan["max_iterations"] - 1, started, args.max_minutes)
     print(f"[{PROG}] run dir {plan['run_dir']} | iterations {plan['start_iteration']}..{plan['max_iterations'] - 1}")
     try:
-        runner.learn(todo, init_at_random_ep_len=plan["start_iteration"] == 0)
+        # random episode phases on every start, resumes too: the checkpoint has no simulation state, so a resume
+        # starts every robot at its spawn, and without this all their time-outs would fall on the same step
+        runner.learn(todo, init_at_random_ep_len=True)
     except TimeBudgetReached as stop:
         if plan.get("rank", 0) > 0:
             return 0
