@@ -13,8 +13,8 @@ the captured update runs the same kernels without the launch gaps. Reports, per 
   optimizer/foreach for Adam and the gradient norms, other), i.e. arithmetic against memory traffic;
 - ``top_ops``: the ops (forward and backward, e.g. ``aten::addmm``, ``aten::elu_backward``) with the most kernel
   time of their own;
-- ``forward_span_ms``: for each top-level submodule of actor and critic, the GPU time span of its forward calls
-  (a span, not a kernel sum: it includes any idle gaps).
+- ``forward_span_ms``: for each top-level submodule of actor and critic (the expert heads together), the GPU time
+  span of its forward calls (a span, not a kernel sum: it includes any idle gaps).
 
 The overrides are the agent's (``algorithm.matmul_precision=highest``, ``algorithm.use_mixed_precision=true``, ...).
 On CPU it reports CPU times instead (a smoke test only). ``--count-ops`` instead counts the non-view ATen ops of one
@@ -57,18 +57,34 @@ def kernel_category(name: str) -> str:
     return "other"
 
 
+class _InstancePatch:
+    """Undo for a method replaced on one instance (the ``remove()`` of a hook handle)."""
+
+    def __init__(self, obj, name: str) -> None:
+        self.obj, self.name = obj, name
+
+    def remove(self) -> None:
+        delattr(self.obj, self.name)
+
+
 def annotate_forwards(model: torch.nn.Module, owner: str, labels: list[str]) -> list:
-    """Open a ``record_function`` range around the forward of each direct child module (each expert of a list)."""
+    """Open a ``record_function`` range around the forward of each direct child module. Expert heads are timed
+    together, around ``mix_experts``: the dense dispatch evaluates them in stacked matmuls, not one by one."""
     handles = []
-    children = []
     for name, child in model.named_children():
-        if isinstance(child, torch.nn.ModuleList):  # expert heads: called one by one, never as a list
-            children += [(f"{name}.{i}", c) for i, c in enumerate(child)]
-        else:
-            children.append((name, child))
-    for name, child in children:
         label = f"fwd:{owner}.{name}"
         labels.append(label)
+        if isinstance(child, torch.nn.ModuleList):
+            if callable(getattr(model, "mix_experts", None)):
+                mix = model.mix_experts
+
+                def timed_mix(*args, _mix=mix, _label=label, **kwargs):
+                    with record_function(_label):
+                        return _mix(*args, **kwargs)
+
+                model.mix_experts = timed_mix
+                handles.append(_InstancePatch(model, "mix_experts"))
+            continue
         stack: list = []
 
         def enter(_m, _inp, label=label, stack=stack):

@@ -30,8 +30,21 @@ def test_profile_update_on_cpu_attributes_ops_and_forwards() -> None:
     ops = [row["op"] for row in r["top_ops"]]
     assert any(op in ("aten::addmm", "aten::mm") for op in ops), ops
     spans = r["forward_span_ms"]
-    # every expert head of actor and critic, the encoders and both auxiliary networks have their own range
-    for k in range(4):
-        assert spans[f"fwd:actor.experts.{k}"] > 0 and spans[f"fwd:critic.experts.{k}"] > 0
-    for name in ("actor.encoder", "critic.encoder", "actor.estimator", "actor.classifier"):
-        assert spans[f"fwd:{name}"] > 0
+    # the expert heads (together), the encoders and both auxiliary networks have their own range
+    for name in ("actor.experts", "critic.experts", "actor.encoder", "critic.encoder", "actor.estimator",
+                 "actor.classifier"):  # fmt: skip
+        assert spans[f"fwd:{name}"] > 0, name
+
+
+def test_profile_leaves_the_models_as_they_were() -> None:
+    from faultloco.config import load_named
+    from faultloco.modules.bench import filled_ppo
+    from profile_ppo import ROUGH_DIMS, annotate_forwards
+
+    alg, _ = filled_ppo(load_named("agent", "moe_large"), num_envs=8, num_steps=2, **ROUGH_DIMS)
+    labels: list[str] = []
+    handles = annotate_forwards(alg.actor, "actor", labels)
+    assert "mix_experts" in vars(alg.actor) and "fwd:actor.experts" in labels
+    for h in handles:
+        h.remove()
+    assert "mix_experts" not in vars(alg.actor) and not alg.actor.encoder._forward_hooks
