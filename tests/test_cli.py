@@ -132,6 +132,21 @@ def test_play_velocity_input_switch(runs):
     assert default["modes"]["no_fail"]["total_reward"] != true["modes"]["no_fail"]["total_reward"]
 
 
+def test_play_classifier_min_prob(runs):
+    """--classifier-min-prob sets the MoE's confidence gate for classifier routing and is recorded; with a gate no
+    class can pass, the fallback (healthy) expert drives every robot."""
+    base = ["--run", str(runs["moe"]), "--num-envs", "4", "--steps", "3", "--device", "cpu", "--eval-noise", "off",
+            "--routing", "classifier"]
+    assert play_cli.main(base + ["--name", "gate0"]) == 0
+    assert play_cli.main(base + ["--name", "gate99", "--classifier-min-prob", "0.999"]) == 0
+    plain, gated = (json.loads((runs["moe"] / "eval" / n / "metrics.json").read_text()) for n in ("gate0", "gate99"))
+    assert plain["classifier_min_prob"] == 0.0 and gated["classifier_min_prob"] == 0.999
+    # a barely trained classifier is never 99.9 % sure: expert 0 drives every robot, so the rollouts change
+    reward = {n: {m: v["total_reward"]["mean"] for m, v in d["modes"].items()} for n, d in (("plain", plain),
+                                                                                        ("gated", gated))}  # fmt: skip
+    assert reward["plain"] != reward["gated"], reward
+
+
 def test_play_compare_two_runs(runs):
     argv = ["--run", str(runs["moe"]), "--compare", str(runs["mlp"]), "--num-envs", "4", "--steps", "10",
             "--device", "cpu", "--name", "cmp", "--eval-noise", "off"]
@@ -239,6 +254,10 @@ def test_play_and_export_bad_inputs_change_nothing(runs, tmp_path, capsys):
         (play_cli.main, ["--run", str(runs["moe"]), "--faults", "RF", "--num-envs", "2", "--steps", "2",
                          "--device", "cpu"], "not in the policy's fault set"),
         (play_cli.main, ["--run", str(runs["moe"]), "--num-envs", "-1", "--device", "cpu"], "--num-envs must be"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--classifier-min-prob", "1.5", "--device", "cpu"],
+         "--classifier-min-prob 1.5 must be in [0, 1)"),
+        (play_cli.main, ["--run", str(runs["mlp"]), "--classifier-min-prob", "0.5", "--num-envs", "4", "--steps", "2",
+                         "--device", "cpu"], "--classifier-min-prob but the actor has no classifier routing"),
         (play_cli.main, ["--run", str(tmp_path), "--device", "cpu"], "is not a faultloco run directory"),
         (play_cli.main, ["--run", str(runs["moe"]), "--checkpoint", "9", "--device", "cpu"], "no checkpoint model_9.pt"),
         (export_cli.main, ["--run", str(runs["moe"]), "--checkpoint", "9"], "no checkpoint model_9.pt"),

@@ -72,6 +72,42 @@ def test_onnx_graph_is_conditional_and_matches_torch(exported) -> None:  # noqa:
     assert 0 < lat["median_us"] < 1e5
 
 
+def test_classifier_route_threshold() -> None:
+    from faultloco.modules import classifier_route
+
+    class_to_expert = torch.tensor([0, 1, 2, 3])
+    logits = torch.tensor([[0.0, 5.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 9.0]])
+    assert classifier_route(logits, class_to_expert, 0.0, 0).tolist() == [1, 3, 3]  # the paper's argmax
+    # below 0.9 the fallback (healthy) expert drives: row 1 is nearly uniform (max prob 0.30)
+    assert classifier_route(logits, class_to_expert, 0.9, 0).tolist() == [1, 0, 3]
+    assert classifier_route(logits, torch.tensor([3, 2, 1, 0]), 0.9, 2).tolist() == [2, 2, 0]
+
+
+def test_unsure_classifier_falls_back_in_torch_onnx_and_torchscript(tmp_path) -> None:  # noqa: ANN001
+    torch.manual_seed(0)
+    env = ToyFaultEnv(num_envs=16, seed=0)
+    cfg = small_train_cfg("moe", classifier_min_prob=0.5, classifier_fallback_expert=2)
+    runner = FaultLocoRunner(env, cfg, log_dir=None)
+    actor = runner.alg.get_policy()
+    with torch.no_grad():  # a classifier that knows nothing: uniform probabilities (0.25) everywhere
+        last = [m for m in actor.classifier.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.weight.zero_()
+        last.bias.zero_()
+    actor.eval()
+    obs = env.get_observations()
+    assert torch.all(actor.classifier_expert(obs) == 2)
+    path = runner.export_policy_to_onnx(str(tmp_path), "policy.onnx")  # check=True: ONNX == torch within 1e-5
+    sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    pol, est = obs["policy"][:1], obs["estimator"][:1]
+    feed = {"policy_obs": pol.numpy(), "estimator_obs": est.numpy(), "expert_override": np.array([-1])}
+    actions, _, _, expert = sess.run(None, feed)
+    assert int(expert[0]) == 2
+    inactive = [j for j in range(12) if j not in actor.experts[2].joints.tolist()]
+    assert np.all(actions[0, inactive] == 0.0)
+    scripted = torch.jit.script(actor.as_jit())
+    assert torch.allclose(scripted(obs["policy"], obs["estimator"]), actor(obs), atol=1e-5)
+
+
 def test_gated_export_and_mlp_export(tmp_path) -> None:  # noqa: ANN001
     torch.manual_seed(1)
     obs = ToyFaultEnv(num_envs=8).get_observations()

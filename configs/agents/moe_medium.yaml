@@ -53,6 +53,8 @@ actor:
   routing: label             # label | classifier | scheduled
   routing_schedule: [12000, 16000]
   eval_routing: classifier   # deployment: the fault classifier picks the expert
+  classifier_min_prob: 0.0   # > 0: below this class probability the fallback (healthy) expert drives
+  classifier_fallback_expert: 0
   velocity_input: "true"     # "true" | estimator | scheduled  (quote "true": YAML would make it a bool)
   velocity_schedule: [12000, 16000]
   eval_velocity_input: estimator

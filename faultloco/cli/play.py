@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--routing", choices=["label", "classifier"], help="MoE expert routing (default: the agent's)")
     p.add_argument("--velocity-input", choices=["true", "estimator"],
                    help="MoE base-velocity input: the observed one (true) or the estimator's (default: the agent's)")
+    p.add_argument("--classifier-min-prob", type=float, metavar="P",
+                   help="MoE classifier routing: below class probability P the fallback (healthy) expert drives "
+                        "(default: the agent's classifier_min_prob; 0 = plain argmax, the paper's rule)")
     p.add_argument("--eval-noise", choices=["on", "off"], default="on", help="observation and action noise")
     p.add_argument("--detect-k", type=int, default=5, help="steps the correct class must persist to count")
     p.add_argument("--device", help="cuda:0 | cpu (default: cuda:0 if available)")
@@ -117,6 +120,8 @@ def _prepare(args: argparse.Namespace) -> tuple[list[dict], Path]:
     from faultloco.envs.faults import canonical_name
 
     check_num_envs(args.num_envs)
+    if args.classifier_min_prob is not None and not 0.0 <= args.classifier_min_prob < 1.0:
+        raise CLIError(f"--classifier-min-prob {args.classifier_min_prob} must be in [0, 1)")
     if args.steps <= 0:
         raise CLIError(f"--steps must be positive, got {args.steps}")
     if args.detect_k <= 0:
@@ -182,6 +187,11 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         if args.velocity_input == "estimator" and getattr(policy, "estimator", None) is None:
             raise CLIError(f"run {str(run.path)!r}: --velocity-input estimator but the actor has no velocity estimator")
         policy.eval_velocity_input = velocity_input = args.velocity_input
+    min_prob = getattr(policy, "classifier_min_prob", None)
+    if args.classifier_min_prob is not None:
+        if min_prob is None:
+            raise CLIError(f"run {str(run.path)!r}: --classifier-min-prob but the actor has no classifier routing")
+        policy.classifier_min_prob = min_prob = args.classifier_min_prob
     video_envs = []
     if args.video:
         video_envs = args.video_envs or [mode_of_env.index(m) for m in modes]
@@ -200,7 +210,7 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
     result = {
         "run": str(run.path), "label": entry["label"], "agent": run.agent, "task": run.task,
         "checkpoint": entry["ckpt_path"].name, "actor": type(policy).__name__, "routing": routing,
-        "velocity_input": velocity_input,
+        "velocity_input": velocity_input, "classifier_min_prob": min_prob,
         "fault_set": env.fault_class_names, "modes": summary,
     }
     clips = {}

@@ -8,7 +8,7 @@ with ``"faultloco.modules:SyncFreeGaussianDistribution"`` (rsl_rl's Gaussian wit
 from .aux import FaultClassifier, HistoryNet, VelocityEstimator, build_aux_net
 from .distribution import MoEGaussianDistribution, SyncFreeGaussianDistribution
 from .gated import GatedMoEActor
-from .moe import ExpertHead, MoEActor, MoECritic
+from .moe import ExpertHead, MoEActor, MoECritic, classifier_route
 
 __all__ = [
     "ExpertHead",
@@ -21,4 +21,5 @@ __all__ = [
     "SyncFreeGaussianDistribution",
     "VelocityEstimator",
     "build_aux_net",
+    "classifier_route",
 ]

@@ -57,7 +57,9 @@ from rsl_rl.utils import resolve_class, resolve_nn_activation, unpad_trajectorie
 from .aux import HistoryNet, build_aux_net
 from .distribution import MoEGaussianDistribution
 
-__all__ = ["MoEActor", "MoECritic", "ExpertHead", "make_mlp", "ROUTING_MODES", "VELOCITY_MODES"]
+__all__ = [
+    "MoEActor", "MoECritic", "ExpertHead", "classifier_route", "make_mlp", "ROUTING_MODES", "VELOCITY_MODES",
+]
 
 ROUTING_MODES = ("label", "classifier", "scheduled")
 VELOCITY_MODES = ("true", "estimator", "scheduled")
@@ -119,6 +121,23 @@ class ExpertHead(nn.Module):
             return last.weight, last.bias
         weight = last.weight.new_zeros(self.out_dim, last.in_features).index_copy(0, self.joints, last.weight)
         return weight, last.bias.new_zeros(self.out_dim).index_copy(0, self.joints, last.bias)
+
+
+def classifier_route(
+    logits: torch.Tensor, class_to_expert: torch.Tensor, min_prob: float, fallback: int
+) -> torch.Tensor:
+    """Expert of the classifier's most likely class, ``class_to_expert[argmax logits]``; with ``min_prob > 0``,
+    the ``fallback`` expert (the healthy one) wherever that class's probability is below ``min_prob``.
+
+    The plain argmax is the paper's rule. The threshold is for deployment from reset: a standing robot's
+    history says nothing about its fault, and an argmax there picks a fault expert whose gait the classifier
+    then keeps confirming (``docs/results.md``).
+    """
+    expert = class_to_expert[logits.argmax(dim=-1)]
+    if min_prob <= 0.0:
+        return expert
+    confident = torch.softmax(logits.float(), dim=-1).amax(dim=-1) >= min_prob
+    return torch.where(confident, expert, torch.full_like(expert, fallback))
 
 
 def _grouped_heads(experts: nn.ModuleList) -> bool:
@@ -289,6 +308,8 @@ class MoEActor(_MoEBase):
         routing: str = "label",
         routing_schedule: tuple[int, int] | list[int] = (0, 1),
         eval_routing: str = "classifier",
+        classifier_min_prob: float = 0.0,
+        classifier_fallback_expert: int = 0,
         velocity_input: str = "true",
         velocity_schedule: tuple[int, int] | list[int] = (0, 1),
         eval_velocity_input: str = "estimator",
@@ -338,6 +359,13 @@ class MoEActor(_MoEBase):
                 raise ValueError(f"MoEActor: {name}='{value}' is not one of {allowed}")
         self.routing, self.eval_routing = routing, eval_routing
         self.velocity_input, self.eval_velocity_input = velocity_input, eval_velocity_input
+        if not 0.0 <= float(classifier_min_prob) < 1.0:
+            raise ValueError(f"MoEActor: classifier_min_prob={classifier_min_prob} must be in [0, 1)")
+        if not 0 <= int(classifier_fallback_expert) < self.num_experts:
+            raise ValueError(f"MoEActor: classifier_fallback_expert={classifier_fallback_expert} is not an expert "
+                             f"index in [0, {self.num_experts})")
+        self.classifier_min_prob = float(classifier_min_prob)
+        self.classifier_fallback_expert = int(classifier_fallback_expert)
         self.routing_schedule = (int(routing_schedule[0]), int(routing_schedule[1]))
         self.velocity_schedule = (int(velocity_schedule[0]), int(velocity_schedule[1]))
         self.vel_obs_slice = None if vel_obs_slice is None else (int(vel_obs_slice[0]), int(vel_obs_slice[1]))
@@ -448,8 +476,9 @@ class MoEActor(_MoEBase):
         return self.classifier(self._est_input(obs))  # type: ignore[misc]
 
     def classifier_expert(self, obs: TensorDict) -> torch.Tensor:
-        """Expert chosen by the classifier: ``class_to_expert[argmax logits]``."""
-        return self.class_to_expert[self.fault_logits(obs).argmax(dim=-1)]
+        """Expert chosen by the classifier (:func:`classifier_route`)."""
+        return classifier_route(self.fault_logits(obs), self.class_to_expert, self.classifier_min_prob,
+                                self.classifier_fallback_expert)  # fmt: skip
 
     # -- decisions ------------------------------------------------------------------------------------------
     @property
@@ -754,6 +783,8 @@ class _ExportMoEBase(nn.Module):
         self.classifier = copy.deepcopy(model.classifier) if self.has_classifier else nn.Identity()
         self.replace_velocity = model.eval_velocity_input == "estimator"
         self.route_by_label = model.eval_routing == "label"
+        self.min_prob = model.classifier_min_prob
+        self.fallback_expert = model.classifier_fallback_expert
         vs = model.vel_obs_slice if model.vel_obs_slice is not None else (0, 3)
         self.s0, self.s1 = int(vs[0]), int(vs[1])
         self.num_experts = model.num_experts
@@ -811,7 +842,8 @@ class _OnnxMoEActor(_ExportMoEBase):
         if self.route_by_label:
             expert = override
         else:
-            expert = torch.where(override >= 0, override, self.class_to_expert[torch.argmax(logits, dim=-1)])
+            routed = classifier_route(logits, self.class_to_expert, self.min_prob, self.fallback_expert)
+            expert = torch.where(override >= 0, override, routed)
         z = self._latent(policy_obs, vel)
         actions = self._select(0, expert[0], z)
         return actions, vel, logits, expert
@@ -837,7 +869,7 @@ class _TorchMoEActor(_ExportMoEBase):
 
     def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor) -> torch.Tensor:
         vel, logits = self._aux(policy_obs, estimator_obs)
-        expert = self.class_to_expert[torch.argmax(logits, dim=-1)]
+        expert = classifier_route(logits, self.class_to_expert, self.min_prob, self.fallback_expert)
         return self.dispatch(self._latent(policy_obs, vel), expert)
 
     @torch.jit.export
