@@ -357,3 +357,20 @@ def test_gated_moe_load_balance_and_topk(obs: TensorDict) -> None:
     gated.eval()
     with torch.no_grad():
         assert torch.allclose(jit(obs["policy"], obs["estimator"]), gated(obs), atol=1e-6)
+
+
+def test_classifier_gate_routes_in_training_too(obs: TensorDict) -> None:
+    """The confidence gate is part of the classifier's routing wherever it routes: rollouts, updates, evaluation."""
+    torch.manual_seed(7)
+    actor = make_actor(obs, routing="classifier", classifier_min_prob=0.999, classifier_fallback_expert=1)
+    actor.train()
+    assert torch.all(actor.routed_experts(obs) == 1)  # an untrained classifier is never 99.9 % sure
+    ungated = make_actor(obs, routing="classifier")
+    ungated.load_state_dict(actor.state_dict())
+    ungated.train()
+    assert not torch.all(ungated.routed_experts(obs) == 1)
+    with pytest.raises(ValueError, match="classifier_min_prob=1.0 must be in"):
+        make_actor(obs, classifier_min_prob=1.0)
+    with pytest.raises(ValueError, match="classifier_fallback_expert=4 is not an expert"):
+        make_actor(obs, classifier_fallback_expert=4)
+
