@@ -52,3 +52,28 @@ def test_reads_xz_compressed_events_of_a_committed_run(tmp_path):
             dst.write(src.read())
         events.unlink()
     assert ttw.time_to_walk(str(run), vel_rms=0.1, survival=0.95, hold=2) == plain
+
+
+def _plot_curves_module():
+    import sys
+
+    sys.path.insert(0, str(SCRIPT.parent))  # plot_curves imports time_to_walk's event reader
+    spec = importlib.util.spec_from_file_location("plot_curves", SCRIPT.parent / "plot_curves.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_plot_curves_per_mode(tmp_path):
+    pc = _plot_curves_module()
+    run = _fake_run(tmp_path)
+    label, curves = pc.run_curves(str(run), "env_steps")
+    assert label == "moe_large" and sorted(curves) == ["survival_by_fault", "vel_rms_by_fault"]
+    x, y = curves["survival_by_fault"]["LF"]
+    assert x[0] == 2400 and x[-1] == 10 * 2400 and y[6] < 0.95 <= y[7]  # (iteration + 1) x envs x steps
+    x_s, _ = pc.run_curves(str(run), "seconds")[1]["survival_by_fault"]["LF"]
+    assert x_s[0] == 2.0 and x_s[-1] == 20.0  # 1.5 + 0.5 s per iteration, summed
+    assert pc.smooth([0.0, 2.0, 4.0, 6.0], 2) == [0.0, 1.0, 3.0, 5.0]
+    out = tmp_path / "curves.png"
+    pc.main([str(run), "--out", str(out)])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

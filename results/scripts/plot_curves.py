@@ -71,9 +71,10 @@ def plot(runs: list[str], out: str, x_axis: str, window: int) -> list[str]:
     data = [run_curves(r, x_axis) for r in runs]
     modes: list[str] = []
     for _, curves in data:
-        for mode in curves.get("mean_reward_by_fault", {}):
-            if mode not in modes:
-                modes.append(mode)
+        for row, _ in ROWS:
+            for mode in curves.get(row, {}):
+                if mode not in modes:
+                    modes.append(mode)
     fig, axes = plt.subplots(len(ROWS), len(modes), figsize=(3.2 * len(modes), 2.6 * len(ROWS)), squeeze=False,
                              sharex=True)  # fmt: skip
     for label, curves in data:
