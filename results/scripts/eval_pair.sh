@@ -10,18 +10,26 @@
 # 2. route_label:   the MoE routed by the ground-truth fault label instead (same robots, same seed).
 # 3. onset_cls / onset_label: faults start mid-episode (random onset); the classifier's accuracy and detection
 #                   delay, and the reward gap to label routing.
-# Every eval directory (metrics.json, compare.json, per_env*.csv, violin plots) is copied under $OUT/eval.
+# 4. fig4_gate:     the deployment setting with the classifier's confidence gate (--classifier-min-prob GATE).
+# Every eval directory (metrics.json, compare.json, per_env*.csv, violin plots) is named <step>_it<K> after the
+# MoE run's latest checkpoint K (so a later checkpoint's evaluation does not collide with an earlier one) and
+# copied under $OUT/eval.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 NUM_ENVS=${NUM_ENVS:-8192}
 STEPS=${STEPS:-1000}
+GATE=${GATE:-0.5}
 : "${MOE:?set MOE to the MoE run directory}" "${MLP:?set MLP to the MLP run directory}"
+K=$(ls "$MOE"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1/' | sort -n | tail -n 1)
+[[ -n $K ]] || { echo "eval_pair.sh: no model_*.pt in $MOE" >&2; exit 2; }
 play() { echo "== faultloco-play $*"; python -m faultloco.cli.play "$@" 2>&1 | grep -v "^\s*$" | tail -n 14; }
-play --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS" --name fig4
+play --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS" --name "fig4_it$K"
 play --run "$MOE" --compare "$MLP" --routing label --velocity-input true --num-envs "$NUM_ENVS" --steps "$STEPS" \
-  --name fig4_oracle
-play --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS" --name route_label
-play --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_cls
-play --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name onset_label
+  --name "fig4_oracle_it$K"
+play --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS" --name "route_label_it$K"
+play --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name "onset_cls_it$K"
+play --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name "onset_label_it$K"
+play --run "$MOE" --routing classifier --classifier-min-prob "$GATE" --num-envs "$NUM_ENVS" --steps "$STEPS" \
+  --name "fig4_gate_it$K"
 mkdir -p "$OUT/eval"
 cp -r "$MOE/eval/." "$OUT/eval/"
