@@ -99,14 +99,21 @@ def annotate_forwards(model: torch.nn.Module, owner: str, labels: list[str]) -> 
     return handles
 
 
-def count_update_ops(agent: str, num_envs: int, steps: int, device: str, top: int, overrides: list[str]) -> dict:
-    """Non-view ATen ops of one eager update, in total, per mini-batch and by op name."""
-    from op_count import OpCounter  # benchmarks/ is on sys.path when this file runs
-
+def eager_filled_ppo(agent: str, num_envs: int, steps: int, device: str, overrides: list[str]):
+    """The agent's eager (uncaptured) algorithm on a filled synthetic rollout, after one warm-up update (cuBLAS
+    handles, autotuning, the allocator's pools)."""
     cfg = apply_overrides(load_named("agent", agent), overrides, source=f"agent {agent!r}")
     cfg["algorithm"]["cuda_graph_update"] = False
     alg, _ = filled_ppo(cfg, num_envs=num_envs, num_steps=steps, device=device, **ROUGH_DIMS)
     alg.update()
+    return alg
+
+
+def count_update_ops(agent: str, num_envs: int, steps: int, device: str, top: int, overrides: list[str]) -> dict:
+    """Non-view ATen ops of one eager update, in total, per mini-batch and by op name."""
+    from op_count import OpCounter  # benchmarks/ is on sys.path when this file runs
+
+    alg = eager_filled_ppo(agent, num_envs, steps, device, overrides)
     counter = OpCounter()
     with counter:
         alg.update()
@@ -118,11 +125,8 @@ def count_update_ops(agent: str, num_envs: int, steps: int, device: str, top: in
 
 
 def profile_update(agent: str, num_envs: int, steps: int, device: str, top: int, overrides: list[str]) -> dict:
-    cfg = apply_overrides(load_named("agent", agent), overrides, source=f"agent {agent!r}")
-    cfg["algorithm"]["cuda_graph_update"] = False
-    alg, _ = filled_ppo(cfg, num_envs=num_envs, num_steps=steps, device=device, **ROUGH_DIMS)
+    alg = eager_filled_ppo(agent, num_envs, steps, device, overrides)
     cuda = torch.device(device).type == "cuda"
-    alg.update()  # warm-up: cuBLAS handles, autotuning, the allocator's pools
     labels: list[str] = []
     handles = annotate_forwards(alg.actor, "actor", labels) + annotate_forwards(alg.critic, "critic", labels)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])

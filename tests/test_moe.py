@@ -113,8 +113,7 @@ def test_one_fault_batch_trains_only_its_expert(obs: TensorDict, dispatch: str) 
 
 
 @pytest.mark.parametrize("model_kind", ["actor", "critic"])
-def test_grouped_dense_dispatch_equals_the_per_head_loop(obs: TensorDict, model_kind: str,
-                                                         monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+def test_grouped_dense_dispatch_equals_the_per_head_loop(obs: TensorDict, model_kind: str) -> None:
     """The two-matmul evaluation of all heads gives the per-head loop's outputs and gradients."""
     import faultloco.modules.moe as moe
 
@@ -124,7 +123,7 @@ def test_grouped_dense_dispatch_equals_the_per_head_loop(obs: TensorDict, model_
     else:
         model = MoECritic(obs, OBS_GROUPS, "critic", 1, num_experts=4, encoder_hidden_dims=[32, 32],
                           expert_hidden_dims=[16], train_dispatch="dense")  # fmt: skip
-    assert moe._grouped_heads(model.experts)
+    assert model._grouped and moe._grouped_heads(model.experts)
 
     def out_and_grads():
         model.zero_grad()
@@ -133,7 +132,7 @@ def test_grouped_dense_dispatch_equals_the_per_head_loop(obs: TensorDict, model_
         return y.detach(), {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
 
     grouped, grouped_grads = out_and_grads()
-    monkeypatch.setattr(moe, "_grouped_heads", lambda experts: False)  # the per-head loop
+    model._grouped = False  # the per-head loop
     loop, loop_grads = out_and_grads()
     assert torch.allclose(grouped, loop, atol=1e-6, rtol=1e-5)
     assert grouped_grads.keys() == loop_grads.keys() and any("experts" in n for n in grouped_grads)
@@ -145,7 +144,7 @@ def test_grouped_dispatch_only_for_one_hidden_layer_heads(obs: TensorDict) -> No
     import faultloco.modules.moe as moe
 
     deep = make_actor(obs, expert_hidden_dims=[16, 16])
-    assert not moe._grouped_heads(deep.experts) and moe._grouped_heads(make_actor(obs).experts)
+    assert not deep._grouped and not moe._grouped_heads(deep.experts) and make_actor(obs)._grouped
     assert deep(obs).shape == (64, 12)  # the per-head loop still serves it
 
 

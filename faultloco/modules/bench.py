@@ -15,6 +15,7 @@ data (``storage.clear()`` only resets the write cursor).
 from __future__ import annotations
 
 import copy
+import inspect
 import statistics
 import time
 
@@ -137,29 +138,19 @@ def filled_ppo(
     return alg, act_times
 
 
-def benchmark_ppo_update(
-    agent_cfg: dict,
-    policy_dim: int = 216,
-    estimator_dim: int = 240,
-    critic_dim: int = 300,
-    num_actions: int = 12,
-    num_experts: int = 4,
-    num_fault_classes: int = 4,
-    num_envs: int = 16384,
-    num_steps: int = 24,
-    device: str = "cpu",
-    repeats: int = 3,
-    warmup: int = 1,
-    seed: int = 0,
-) -> dict:
+def benchmark_ppo_update(agent_cfg: dict, repeats: int = 3, warmup: int = 1, **sizes) -> dict:
     """Median / mean wall time of ``alg.update()`` (seconds) and of one rollout ``alg.act`` step.
 
-    Returns a dict with ``update_s`` (median), ``update_mean_s``, ``update_times_s``, ``act_step_s`` (median over
-    the rollout), ``samples_per_s`` (num_envs * num_steps * epochs / update_s), ``actor_params``,
+    ``sizes``: the keyword arguments of :func:`filled_ppo` (dims, ``num_envs``, ``num_steps``, ``device``,
+    ``seed``). Returns a dict with ``update_s`` (median), ``update_mean_s``, ``update_times_s``, ``act_step_s``
+    (median over the rollout), ``samples_per_s`` (num_envs * num_steps * epochs / update_s), ``actor_params``,
     ``critic_params``, ``loss`` (the last loss dict) and the sizes used.
     """
-    alg, act_times = filled_ppo(agent_cfg, policy_dim, estimator_dim, critic_dim, num_actions, num_experts,
-                                num_fault_classes, num_envs, num_steps, device, seed)  # fmt: skip
+    bound = inspect.signature(filled_ppo).bind(agent_cfg, **sizes)
+    bound.apply_defaults()
+    used = {k: v for k, v in bound.arguments.items() if k != "agent_cfg"}
+    device, num_envs, num_steps = used["device"], used["num_envs"], used["num_steps"]
+    alg, act_times = filled_ppo(agent_cfg, **used)
 
     times = []
     loss = {}
@@ -179,11 +170,7 @@ def benchmark_ppo_update(
         "samples_per_s": num_envs * num_steps * alg.num_learning_epochs / update_s,
         "actor_params": sum(p.numel() for p in alg.actor.parameters()),
         "critic_params": sum(p.numel() for p in alg.critic.parameters()),
-        "num_envs": num_envs,
-        "num_steps": num_steps,
-        "policy_dim": policy_dim,
-        "estimator_dim": estimator_dim,
-        "critic_dim": critic_dim,
+        **{k: used[k] for k in ("num_envs", "num_steps", "policy_dim", "estimator_dim", "critic_dim")},
         "device": str(device),
         "loss": {k: float(v) for k, v in loss.items()},
     }

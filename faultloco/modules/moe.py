@@ -205,6 +205,7 @@ class _MoEBase(nn.Module):
             )
             for k in range(self.num_experts)
         )
+        self._grouped = _grouped_heads(self.experts)  # dense dispatch in two matmuls (fixed by the head shapes)
 
     # -- observation helpers -------------------------------------------------------------------------------
     @staticmethod
@@ -233,7 +234,7 @@ class _MoEBase(nn.Module):
     def mix_experts(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
         """Output of the selected expert per sample. ``z`` [B, L], ``expert`` [B] long -> [B, output_dim]."""
         if not self._use_sparse():
-            if _grouped_heads(self.experts):
+            if self._grouped:
                 return self._mix_dense_grouped(z, expert)
             onehot = F.one_hot(expert, self.num_experts)
             out = None
