@@ -2,7 +2,13 @@
 
 from .export import count_if_nodes, export_policy_onnx, model_report, onnx_latency, verify_onnx
 from .ppo import FaultPPO
-from .runner import FaultLocoRunner, FaultLogger, check_state_dict_compatible, fill_model_cfg_from_env
+from .runner import (
+    FaultLocoRunner,
+    FaultLogger,
+    check_state_dict_compatible,
+    fill_model_cfg_from_env,
+    weights_only_checkpoint,
+)
 
 __all__ = [
     "FaultLocoRunner",
@@ -15,4 +21,5 @@ __all__ = [
     "model_report",
     "onnx_latency",
     "verify_onnx",
+    "weights_only_checkpoint",
 ]

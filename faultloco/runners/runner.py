@@ -15,7 +15,8 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
-__all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env"]
+__all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env",
+           "weights_only_checkpoint"]
 
 ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
 
@@ -235,6 +236,9 @@ class FaultLocoRunner(OnPolicyRunner):
         loaded = torch.load(path, weights_only=False, map_location=map_location)
         cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
                                                      "iteration": True, "rnd": True}  # fmt: skip
+        if cfg.get("optimizer") and "optimizer_state_dict" not in loaded:
+            raise ValueError(f"checkpoint {path!r} holds no optimizer state (a weights-only checkpoint): it can be "
+                             "evaluated or exported but not resumed")
         if cfg.get("actor"):
             check_state_dict_compatible(self.alg.get_policy(), loaded["actor_state_dict"], "actor")
         if cfg.get("critic"):
@@ -256,3 +260,14 @@ class FaultLocoRunner(OnPolicyRunner):
         from .export import export_policy_onnx
 
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
+
+
+def weights_only_checkpoint(src: str, dst: str) -> None:
+    """Write ``src`` without its optimizer and env state: a checkpoint small enough to commit, which
+    ``faultloco-play`` evaluates and exports but ``faultloco-train --resume`` refuses (it could not continue exactly)."""
+    loaded = torch.load(src, weights_only=False, map_location="cpu")
+    loaded.pop("optimizer_state_dict", None)
+    infos = dict(loaded.get("infos") or {})
+    infos.pop("env_state", None)
+    loaded["infos"] = {**infos, "weights_only": True}
+    torch.save(loaded, dst)

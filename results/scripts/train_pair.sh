@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Train MoE Large and MLP Large side by side on one GPU with the same budget (wall clock, envs, seed), then
-# pack each run directory (configs, run.json, tensorboard events, latest checkpoint) into $OUT/runs.tgz.
+# pack each run directory (configs, run.json, xz-compressed events and latest checkpoint) into $OUT/runs.tar.
 #
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
 #   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
 #   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them one at a time, B up to A's count
+#   MOE_OVERRIDES="agent.actor.routing=scheduled ..." ...                       # extra overrides for the MoE runs only
+#                                                                              # (MLP_OVERRIDES likewise for the MLP runs)
 #
 # By default both processes share the GPU for the whole budget, so each gets about half of it: the comparison
 # is at equal wall clock and (nearly) equal env steps. With SOLO=1 the agents train one after the other, each
@@ -46,7 +48,13 @@ print("true" if ok else "false")
 EOF
 )
 fi
-echo "env.cuda_graph=$GRAPH algorithm.cuda_graph_update=$PPO_GRAPH minutes=$MINUTES"
+echo "env.cuda_graph=$GRAPH algorithm.cuda_graph_update=$PPO_GRAPH minutes=$MINUTES moe: ${MOE_OVERRIDES:-} mlp: ${MLP_OVERRIDES:-}"
+overrides_for() {  # the extra overrides of an agent or run name: MOE_OVERRIDES for moe_*, MLP_OVERRIDES for mlp_*
+  case "$1" in
+    *moe_*) echo "${MOE_OVERRIDES:-}" ;;
+    *mlp_*) echo "${MLP_OVERRIDES:-}" ;;
+  esac
+}
 latest_iteration() {  # the highest K of the model_K.pt files of the given run directories
   ls "$@" 2>/dev/null | sed -n 's/^model_\([0-9]*\)\.pt$/\1/p' | sort -n | tail -n 1
 }
@@ -54,8 +62,10 @@ pids=()
 if [[ -n ${RESUME:-} ]]; then
   for run in $RESUME; do
     name=$(basename "$run")
+    read -ra extra <<<"$(overrides_for "$name")"  # split into words without globbing ([a,b] lists stay literal)
     python -m faultloco.cli.train --resume "$run" --max-minutes "$MINUTES" --max-iterations "$MAX_ITERATIONS" \
-      "task.env.cuda_graph=$GRAPH" "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$name.log" 2>&1 &
+      "task.env.cuda_graph=$GRAPH" "agent.algorithm.cuda_graph_update=$PPO_GRAPH" "${extra[@]}" \
+      >"$OUT/train_$name.log" 2>&1 &
     pids+=($!)
     if [[ -n ${SOLO:-} ]]; then  # one at a time; the next ones up to this one's iteration count
       wait "$!"; echo "train $name: rc $?"; pids=()
@@ -66,9 +76,10 @@ if [[ -n ${RESUME:-} ]]; then
   done
 else
   for agent in $AGENTS; do
+    read -ra extra <<<"$(overrides_for "$agent")"
     python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations "$MAX_ITERATIONS" \
       --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
-      "agent.algorithm.cuda_graph_update=$PPO_GRAPH" >"$OUT/train_$agent.log" 2>&1 &
+      "agent.algorithm.cuda_graph_update=$PPO_GRAPH" "${extra[@]}" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
     if [[ -n ${SOLO:-} ]]; then  # wait for it, then give the next agent the same number of iterations
       wait "$!"; echo "train $agent: rc $?"; pids=()
@@ -80,15 +91,19 @@ else
 fi
 for pid in "${pids[@]}"; do wait "$pid"; echo "train pid $pid: rc $?"; done
 for log in "$OUT"/train_*.log; do echo "== $log"; grep -v "^\s*$" "$log" | tail -n 6; done
-# one tarball (the machine returns only so many files): configs, run.json, events, the latest checkpoint
+# one tarball (the machine returns only so many files) in the committed layout of results/runs/<pair>/<run>:
+# configs and run.json as they are, the latest checkpoint and the tensorboard events xz-compressed
+# (restore_run.sh unpacks such a directory)
 stage=$(mktemp -d)
 for run in "$RUNS"/*/*/; do
   run=${run%/}
   dest="$stage/$(basename "$run")"
   mkdir -p "$dest"
-  find "$run" -maxdepth 1 -type f ! -name 'model_*.pt' -exec cp {} "$dest"/ \;
+  find "$run" -maxdepth 1 -type f \( -name '*.yaml' -o -name '*.json' \) -exec cp {} "$dest"/ \;
   latest=$(find "$run" -maxdepth 1 -name 'model_*.pt' | sort -V | tail -n 1)
-  [[ -n $latest ]] && cp "$latest" "$dest"/
+  for f in $latest "$run"/events.out.tfevents.*; do
+    [[ -f $f ]] && xz -T0 -6 -c "$f" >"$dest/$(basename "$f").xz"
+  done
 done
-tar czf "$OUT/runs.tgz" -C "$stage" .
-tar tzvf "$OUT/runs.tgz"
+tar cf "$OUT/runs.tar" -C "$stage" .
+tar tvf "$OUT/runs.tar"
