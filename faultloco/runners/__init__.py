@@ -5,6 +5,7 @@ from .ppo import FaultPPO
 from .runner import (
     FaultLocoRunner,
     FaultLogger,
+    WeightsOnlyCheckpointError,
     check_state_dict_compatible,
     fill_model_cfg_from_env,
     weights_only_checkpoint,
@@ -14,6 +15,7 @@ __all__ = [
     "FaultLocoRunner",
     "FaultLogger",
     "FaultPPO",
+    "WeightsOnlyCheckpointError",
     "check_state_dict_compatible",
     "count_if_nodes",
     "export_policy_onnx",

@@ -16,7 +16,7 @@ from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
 __all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env",
-           "weights_only_checkpoint"]
+           "weights_only_checkpoint", "WeightsOnlyCheckpointError"]
 
 ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
 
@@ -237,7 +237,7 @@ class FaultLocoRunner(OnPolicyRunner):
         cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
                                                      "iteration": True, "rnd": True}  # fmt: skip
         if cfg.get("optimizer") and "optimizer_state_dict" not in loaded:
-            raise ValueError(f"checkpoint {path!r} holds no optimizer state (a weights-only checkpoint): it can be "
+            raise WeightsOnlyCheckpointError(f"checkpoint {path!r} holds no optimizer state (a weights-only checkpoint): it can be "
                              "evaluated or exported but not resumed")
         if cfg.get("actor"):
             check_state_dict_compatible(self.alg.get_policy(), loaded["actor_state_dict"], "actor")
@@ -260,6 +260,10 @@ class FaultLocoRunner(OnPolicyRunner):
         from .export import export_policy_onnx
 
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
+
+
+class WeightsOnlyCheckpointError(ValueError):
+    """A checkpoint without optimizer state was loaded where training would continue from it."""
 
 
 def weights_only_checkpoint(src: str, dst: str) -> None:

@@ -8,13 +8,14 @@
 # Each PAIRS entry is SIZE:MOE_RUN:MLP_RUN. For each size two evaluations: fig5_oracle_<size>_it<K> (the MoE
 # routed by the fault label and fed the observed velocity, as the released policies are) and fig5_<size>_it<K>
 # (the MoE routed by its own classifier on the estimated velocity), K being the MoE run's latest checkpoint.
-# SETTINGS="oracle" runs only the first. Copies every eval directory under $OUT/eval_sizes and writes
+# SETTINGS="oracle" runs only the first; PLAY_ARGS adds faultloco-play arguments (e.g. "--device cpu"). Copies every eval directory under $OUT/eval_sizes and writes
 # $OUT/eval_sizes/fig5{,_oracle}.png and .md.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 NUM_ENVS=${NUM_ENVS:-8192}
 STEPS=${STEPS:-1000}
 SETTINGS=${SETTINGS:-"oracle deploy"}
+read -ra play_args <<<"${PLAY_ARGS:-}"
 : "${PAIRS:?set PAIRS to SIZE:MOE_RUN:MLP_RUN entries}"
 here=$(dirname "$0")
 mkdir -p "$OUT/eval_sizes"
@@ -27,7 +28,7 @@ for pair in $PAIRS; do
     if [[ $setting == oracle ]]; then name=fig5_oracle_${size}_it$K; extra=(--routing label --velocity-input true)
     else name=fig5_${size}_it$K; extra=(); fi
     echo "== $name"
-    python -m faultloco.cli.play --run "$moe" --compare "$mlp" "${extra[@]}" --num-envs "$NUM_ENVS" --steps "$STEPS" \
+    python -m faultloco.cli.play --run "$moe" --compare "$mlp" "${extra[@]}" "${play_args[@]}" --num-envs "$NUM_ENVS" --steps "$STEPS" \
       --name "$name" 2>&1 | grep -v "^\s*$" | tail -n 8
     cp -r "$moe/eval/$name" "$OUT/eval_sizes/"
     rm -f "$OUT/eval_sizes/$name"/per_env*.csv  # rewritten by the command; too many files to return
