@@ -15,7 +15,7 @@ import yaml
 from faultloco.cli import export as export_cli
 from faultloco.cli import play as play_cli
 from faultloco.cli import train as train_cli
-from faultloco.runners import weights_only_checkpoint
+from faultloco.runners import policy_only_checkpoint
 from faultloco.cli import bench as bench_cli
 from faultloco.cli.common import device_name, list_checkpoints
 
@@ -244,15 +244,15 @@ def test_resume_bad_inputs_change_nothing(runs, tmp_path, capsys):
     assert train_cli.main(["--resume", str(foreign), "--device", "cpu", "--max-iterations", "5"]) == 2
     assert "does not fit this agent config" in capsys.readouterr().err
     assert _snapshot(foreign) == snap
-    # a weights-only checkpoint (what results/ commits for evaluation) cannot continue a run exactly
+    # a policy-only checkpoint (what results/ commits for evaluation) cannot continue a run exactly
     slim = tmp_path / "slim"
     slim.mkdir()
     for name in ("run.json", "resolved_task.yaml", "resolved_agent.yaml"):
         (slim / name).write_bytes((runs["moe"] / name).read_bytes())
-    weights_only_checkpoint(str(runs["moe"] / "model_1.pt"), str(slim / "model_1.pt"))
+    policy_only_checkpoint(str(runs["moe"] / "model_1.pt"), str(slim / "model_1.pt"))
     snap = _snapshot(slim)
     assert train_cli.main(["--resume", str(slim), "--device", "cpu", "--max-iterations", "5"]) == 2
-    assert "holds no optimizer state (a weights-only checkpoint)" in capsys.readouterr().err
+    assert "holds no optimizer or critic state (a policy-only checkpoint)" in capsys.readouterr().err
     assert _snapshot(slim) == snap
     assert _snapshot(root) == before
 

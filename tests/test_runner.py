@@ -14,7 +14,7 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 
 from faultloco.modules.bench import load_agent_cfg
-from faultloco.runners import FaultLocoRunner, weights_only_checkpoint
+from faultloco.runners import FaultLocoRunner, policy_only_checkpoint
 
 try:
     from tests.toy_env import ToyFaultEnv, small_train_cfg
@@ -124,22 +124,22 @@ def test_checkpoint_roundtrip_and_env_state(tmp_path, monkeypatch) -> None:  # n
     assert torch.load(path, weights_only=False)["infos"]["note"] == "x"
 
 
-def test_weights_only_checkpoint_evaluates_but_refuses_resume(tmp_path) -> None:  # noqa: ANN001
+def test_policy_only_checkpoint_evaluates_but_refuses_resume(tmp_path) -> None:  # noqa: ANN001
     cfg = small_train_cfg("moe")
     runner = make_fault_runner(cfg, log_dir=str(tmp_path / "run"))
     runner.learn(num_learning_iterations=1)
     full, slim = str(tmp_path / "full.pt"), str(tmp_path / "slim.pt")
     runner.save(full)
-    weights_only_checkpoint(full, slim)
+    policy_only_checkpoint(full, slim)
     assert os.path.getsize(slim) < os.path.getsize(full)
     saved = torch.load(slim, weights_only=False)
-    assert "optimizer_state_dict" not in saved and "env_state" not in saved["infos"]
+    assert {"critic_state_dict", "optimizer_state_dict"}.isdisjoint(saved) and "env_state" not in saved["infos"]
     other = make_fault_runner(cfg, seed=3)
-    other.load(slim, load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": True})
+    other.load(slim, load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": True})
     obs = runner.env.get_observations()
     with torch.no_grad():
         assert torch.equal(runner.get_inference_policy()(obs), other.get_inference_policy()(obs))
-    with pytest.raises(ValueError, match="no optimizer state.*not resumed"):
+    with pytest.raises(ValueError, match="no optimizer or critic state.*not resumed"):
         make_fault_runner(cfg).load(slim)
 
 

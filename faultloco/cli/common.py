@@ -211,11 +211,11 @@ def load_policy_checkpoint(runner, path: Path, **load_cfg: bool) -> dict:
     """runner.load with a foreign checkpoint (another agent / architecture) turned into a CLIError."""
     cfg = {"actor": True, "critic": True, "optimizer": True, "iteration": True, "rnd": True, "env_state": True}
     cfg.update(load_cfg)
-    from faultloco.runners import WeightsOnlyCheckpointError
+    from faultloco.runners import PolicyOnlyCheckpointError
 
     try:
         return runner.load(str(path), load_cfg=cfg, map_location=str(runner.device))
-    except WeightsOnlyCheckpointError as e:
+    except PolicyOnlyCheckpointError as e:
         raise CLIError(str(e)) from None
     except (ValueError, RuntimeError, KeyError) as e:
         raise CLIError(f"checkpoint {str(path)!r} does not fit this agent config:\n{e}") from None

@@ -113,7 +113,7 @@ def export(args: argparse.Namespace) -> int:
         runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device="cpu")
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"agent config rejected: {e}") from None
-    load_policy_checkpoint(runner, ckpt_path, optimizer=False, env_state=False)
+    load_policy_checkpoint(runner, ckpt_path, critic=False, optimizer=False, env_state=False)
     policy = runner.get_inference_policy("cpu")
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp_export_", suffix=".onnx", dir=out.parent)

@@ -174,7 +174,7 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"run {str(run.path)!r}: agent config does not fit the evaluation env: {e}") from None
-    infos = load_policy_checkpoint(runner, entry["ckpt_path"], optimizer=False, env_state=False)
+    infos = load_policy_checkpoint(runner, entry["ckpt_path"], critic=False, optimizer=False, env_state=False)
     del infos
     policy = runner.get_inference_policy(args.device)
     routing = getattr(policy, "eval_routing", None)

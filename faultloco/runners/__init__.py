@@ -5,17 +5,17 @@ from .ppo import FaultPPO
 from .runner import (
     FaultLocoRunner,
     FaultLogger,
-    WeightsOnlyCheckpointError,
+    PolicyOnlyCheckpointError,
     check_state_dict_compatible,
     fill_model_cfg_from_env,
-    weights_only_checkpoint,
+    policy_only_checkpoint,
 )
 
 __all__ = [
     "FaultLocoRunner",
     "FaultLogger",
     "FaultPPO",
-    "WeightsOnlyCheckpointError",
+    "PolicyOnlyCheckpointError",
     "check_state_dict_compatible",
     "count_if_nodes",
     "export_policy_onnx",
@@ -23,5 +23,5 @@ __all__ = [
     "model_report",
     "onnx_latency",
     "verify_onnx",
-    "weights_only_checkpoint",
+    "policy_only_checkpoint",
 ]

@@ -16,7 +16,7 @@ from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
 __all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env",
-           "weights_only_checkpoint", "WeightsOnlyCheckpointError"]
+           "policy_only_checkpoint", "PolicyOnlyCheckpointError"]
 
 ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
 
@@ -236,9 +236,11 @@ class FaultLocoRunner(OnPolicyRunner):
         loaded = torch.load(path, weights_only=False, map_location=map_location)
         cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
                                                      "iteration": True, "rnd": True}  # fmt: skip
-        if cfg.get("optimizer") and "optimizer_state_dict" not in loaded:
-            raise WeightsOnlyCheckpointError(f"checkpoint {path!r} holds no optimizer state (a weights-only checkpoint): it can be "
-                             "evaluated or exported but not resumed")
+        missing = [key for key in ("optimizer", "critic") if cfg.get(key) and f"{key}_state_dict" not in loaded]
+        if missing:
+            raise PolicyOnlyCheckpointError(
+                f"checkpoint {path!r} holds no {' or '.join(missing)} state (a policy-only checkpoint): it can be "
+                "evaluated or exported but not resumed")
         if cfg.get("actor"):
             check_state_dict_compatible(self.alg.get_policy(), loaded["actor_state_dict"], "actor")
         if cfg.get("critic"):
@@ -262,16 +264,18 @@ class FaultLocoRunner(OnPolicyRunner):
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
 
 
-class WeightsOnlyCheckpointError(ValueError):
-    """A checkpoint without optimizer state was loaded where training would continue from it."""
+class PolicyOnlyCheckpointError(ValueError):
+    """A checkpoint without critic or optimizer state was loaded where they are needed (to continue training)."""
 
 
-def weights_only_checkpoint(src: str, dst: str) -> None:
-    """Write ``src`` without its optimizer and env state: a checkpoint small enough to commit, which
-    ``faultloco-play`` evaluates and exports but ``faultloco-train --resume`` refuses (it could not continue exactly)."""
+def policy_only_checkpoint(src: str, dst: str) -> None:
+    """Write ``src`` with the actor alone (no critic, optimizer or env state): a checkpoint small enough to commit,
+    which ``faultloco-play`` evaluates and ``faultloco-export`` exports but ``faultloco-train --resume`` refuses (it
+    could not continue exactly)."""
     loaded = torch.load(src, weights_only=False, map_location="cpu")
-    loaded.pop("optimizer_state_dict", None)
+    for key in ("critic_state_dict", "optimizer_state_dict"):
+        loaded.pop(key, None)
     infos = dict(loaded.get("infos") or {})
     infos.pop("env_state", None)
-    loaded["infos"] = {**infos, "weights_only": True}
+    loaded["infos"] = {**infos, "policy_only": True}
     torch.save(loaded, dst)

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Stage the Fig. 5 runs at iteration 186 as evaluable run directories in DEST (default .fig5, which
 # .git/info/exclude should ignore; carry it to the GPU machine and point eval_sizes.sh at it):
-# - Large pair: the fourth session's checkpoints from git history (commit 7b5e079), made weights-only;
-# - Medium / Small pairs: the committed weights-only runs of results/runs/go2_rough_sizes_seed42/.
+# - Large pair: the fourth session's checkpoints from git history (commit 7b5e079), made policy-only;
+# - Medium / Small pairs: the committed policy-only runs of results/runs/go2_rough_sizes_seed42/.
 #
 #   bash results/scripts/stage_sizes.sh [DEST]      # run in the repository root, with the venv active
 set -euo pipefail
@@ -15,7 +15,7 @@ for run in 2026-12-13_23-52-06_moe_large_pair 2026-12-13_23-55-47_mlp_large_pair
   for f in run.json resolved_agent.yaml resolved_task.yaml; do git show "$large_rev:$large_dir/$run/$f" >"$dest/$run/$f"; done
   tmp=$(mktemp)
   git show "$large_rev:$large_dir/$run/model_186.pt.xz" | xz -dc >"$tmp"
-  python -c "import sys; from faultloco.runners import weights_only_checkpoint as w; w(sys.argv[1], sys.argv[2])" \
+  python -c "import sys; from faultloco.runners import policy_only_checkpoint as w; w(sys.argv[1], sys.argv[2])" \
     "$tmp" "$dest/$run/model_186.pt"
   rm -f "$tmp"
 done
