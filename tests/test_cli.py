@@ -15,9 +15,9 @@ import yaml
 from faultloco.cli import export as export_cli
 from faultloco.cli import play as play_cli
 from faultloco.cli import train as train_cli
-from faultloco.runners import policy_only_checkpoint
 from faultloco.cli import bench as bench_cli
 from faultloco.cli.common import device_name, list_checkpoints
+from faultloco.runners import policy_only_checkpoint
 
 FAST = ["agent.num_steps_per_env=8", "agent.algorithm.num_mini_batches=2"]
 EPOCHS, MINI_BATCHES = 5, 2  # agent.algorithm.num_learning_epochs (config), num_mini_batches (FAST)

@@ -22,6 +22,6 @@ __all__ = [
     "fill_model_cfg_from_env",
     "model_report",
     "onnx_latency",
-    "verify_onnx",
     "policy_only_checkpoint",
+    "verify_onnx",
 ]
