@@ -6,7 +6,8 @@
 #
 # Steps: graph equivalence (deterministic, then with randomization and resets), env throughput with and
 # without the env CUDA graph, device time per env-step phase, PPO update time (sparse and dense rollout
-# dispatch, captured, bf16, eager sparse training dispatch; a kernel profile of the update), end-to-end training
+# dispatch, captured, bf16, eager sparse training dispatch; a kernel profile of the update; a probe of sparse
+# expert heads through torch._grouped_mm), end-to-end training
 # throughput. Reads SUITE_SKIP (space-separated step names) to leave steps out. The JSON and logs end up in
 # one tarball, $OUT/suite.tgz (the device returns a limited number of files).
 set -uo pipefail
@@ -52,6 +53,8 @@ step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)
+# sparse expert heads inside a capture: sort + torch._grouped_mm against the dense dispatch (issue 6)
+step probe_grouped_mm 90 python benchmarks/probe_grouped_mm.py --out "$OUT/probe_grouped_mm.json"
 step profile_ppo 120 python benchmarks/profile_ppo.py --agent moe_large mlp_large --num-envs 16384 --steps 24 \
   --out "$OUT/profile_ppo.json"
 step profile_ppo_bf16 120 python benchmarks/profile_ppo.py --agent moe_large --num-envs 16384 --steps 24 \
