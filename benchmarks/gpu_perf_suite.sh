@@ -46,6 +46,9 @@ step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
   critic.inference_dispatch=dense
 step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
+step ppo_graph_grouped_mm 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_grouped_mm.json" algorithm.cuda_graph_update=true \
+  actor.train_dispatch=grouped_mm actor.inference_dispatch=grouped_mm critic.train_dispatch=grouped_mm
 step ppo_fp32 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_fp32.json" algorithm.cuda_graph_update=true algorithm.matmul_precision=highest
 step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \

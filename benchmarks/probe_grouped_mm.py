@@ -3,11 +3,11 @@ captured PPO update, and would it pay?
 
     python benchmarks/probe_grouped_mm.py --batch 98304 --dtype float32 bfloat16 [--out probe.json]
 
-The dense dispatch that the captured update uses today (``MoEActor._mix_dense_grouped``) evaluates all K heads
+The dense dispatch that the captured update uses by default (``train_dispatch=dense``) evaluates all K heads
 on every sample and keeps the routed one: K times the expert work and activation memory. The sparse dispatch
 (``train_dispatch=sparse``) indexes each head's samples, which needs their count on the host, so it cannot be
-captured. ``torch._grouped_mm`` takes the group boundaries as a device tensor: sort the samples by expert, run
-one grouped matmul per layer, unsort. This probe times one head stage (Linear-ELU-Linear, K heads, the MoE Large
+captured. ``train_dispatch=grouped_mm`` uses ``torch._grouped_mm``, which takes the group boundaries as a
+device tensor: sort the samples by expert, run one grouped matmul per layer, unsort. This probe times one head stage (Linear-ELU-Linear, K heads, the MoE Large
 shapes by default) forward + backward both ways, eagerly and, on CUDA, captured in a CUDA graph (a capture that
 needs a host sync fails, and the probe reports that), and checks that outputs and gradients agree.
 On CPU it runs the agreement check only (a smoke test); the timings mean something on the GPU.
@@ -21,7 +21,10 @@ import time
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
+
+from faultloco.modules.moe import stacked_heads_dense, stacked_heads_grouped_mm
+
+ELU = torch.nn.ELU()
 
 
 def make_heads(k: int, d_in: int, hidden: int, d_out: int, dtype: torch.dtype, device: str, seed: int = 0) -> dict:
@@ -36,25 +39,13 @@ def make_heads(k: int, d_in: int, hidden: int, d_out: int, dtype: torch.dtype, d
 
 
 def dense_heads(z: torch.Tensor, expert: torch.Tensor, p: dict) -> torch.Tensor:
-    """Every head on every sample (stacked hidden layer, block-diagonal output layer), then the routed one."""
-    k, d_out = len(p["w1"]), p["w2"][0].shape[0]
-    hidden = F.elu(F.linear(z, torch.cat(p["w1"]), torch.cat(p["b1"])))
-    y = F.linear(hidden, torch.block_diag(*p["w2"]), torch.cat(p["b2"])).view(z.shape[0], k, d_out)
-    return y.gather(1, expert.view(-1, 1, 1).expand(-1, 1, d_out)).squeeze(1)
+    """Every head on every sample, then the routed one (what ``train_dispatch=dense`` runs)."""
+    return stacked_heads_dense(z, expert, p["w1"], p["b1"], ELU, p["w2"], p["b2"])
 
 
 def grouped_heads(z: torch.Tensor, expert: torch.Tensor, p: dict) -> torch.Tensor:
-    """Each sample through its own head only: sort by expert, one grouped matmul per layer, unsort (no host sync)."""
-    k, d_out = len(p["w1"]), p["w2"][0].shape[0]
-    pad = -d_out % 8  # grouped_mm wants 16-byte aligned rows: pad the output width with zero columns
-    order = torch.argsort(expert)
-    offs = torch.bincount(expert, minlength=k).cumsum(0).to(torch.int32)
-    sorted_expert = expert[order]
-    w1 = torch.stack(p["w1"]).transpose(1, 2)  # [K, in, hidden]
-    hidden = F.elu(torch._grouped_mm(z[order], w1, offs=offs) + torch.stack(p["b1"])[sorted_expert])
-    w2 = F.pad(torch.stack(p["w2"]), (0, 0, 0, pad)).transpose(1, 2)  # [K, hidden, out + pad]
-    y = torch._grouped_mm(hidden, w2, offs=offs)[:, :d_out] + torch.stack(p["b2"])[sorted_expert]
-    return torch.empty_like(y).index_copy(0, order, y)
+    """Each sample through its own head only, sync-free (what ``train_dispatch=grouped_mm`` runs)."""
+    return stacked_heads_grouped_mm(z, expert, p["w1"], p["b1"], ELU, p["w2"], p["b2"])
 
 
 IMPLEMENTATIONS = {"dense": dense_heads, "grouped_mm": grouped_heads}

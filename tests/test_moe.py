@@ -81,7 +81,7 @@ def test_contract_shapes_and_masks(obs: TensorDict) -> None:
         assert torch.allclose(lp, torch.full((64,), -len(joints) * 0.5 * math.log(2 * math.pi)))
 
 
-@pytest.mark.parametrize("dispatch", ["dense", "sparse"])
+@pytest.mark.parametrize("dispatch", ["dense", "sparse", "grouped_mm"])
 def test_one_fault_batch_trains_only_its_expert(obs: TensorDict, dispatch: str) -> None:
     torch.manual_seed(1)
     actor = make_actor(obs, train_dispatch=dispatch)
@@ -146,6 +146,43 @@ def test_grouped_dispatch_only_for_one_hidden_layer_heads(obs: TensorDict) -> No
     deep = make_actor(obs, expert_hidden_dims=[16, 16])
     assert not deep._grouped and not moe._grouped_heads(deep.experts) and make_actor(obs)._grouped
     assert deep(obs).shape == (64, 12)  # the per-head loop still serves it
+
+
+@pytest.mark.parametrize("model_kind", ["actor", "critic"])
+def test_grouped_mm_dispatch_equals_the_dense_one(obs: TensorDict, model_kind: str) -> None:
+    """Sorting by expert and one grouped matmul per layer gives the dense dispatch's outputs and gradients, in
+    training (autograd) and in the no-grad rollout, with each head's joints scattered as the dense path does."""
+
+    def build(dispatch: str):
+        torch.manual_seed(7)
+        if model_kind == "actor":
+            return make_actor(obs, train_dispatch=dispatch, inference_dispatch=dispatch)
+        return MoECritic(obs, OBS_GROUPS, "critic", 1, num_experts=4, encoder_hidden_dims=[32, 32],
+                         expert_hidden_dims=[16], train_dispatch=dispatch, inference_dispatch=dispatch)  # fmt: skip
+
+    dense, grouped = build("dense"), build("grouped_mm")
+    grouped.load_state_dict(dense.state_dict())
+    results = []
+    for model in (dense, grouped):
+        y = model(obs)
+        (y * torch.linspace(-1, 1, y.shape[-1])).pow(2).sum().backward()
+        with torch.no_grad():
+            rollout = model(obs)
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        results.append((y.detach(), rollout, grads))
+    (y_d, r_d, g_d), (y_g, r_g, g_g) = results
+    torch.testing.assert_close(y_g, y_d, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(r_g, r_d, atol=1e-6, rtol=1e-5)
+    assert g_g.keys() == g_d.keys() and any("experts" in n for n in g_g)
+    for n, g in g_g.items():
+        torch.testing.assert_close(g, g_d[n], atol=1e-6, rtol=1e-5, msg=n)
+
+
+def test_grouped_mm_dispatch_needs_one_hidden_layer_heads(obs: TensorDict) -> None:
+    with pytest.raises(ValueError, match="grouped_mm' needs expert heads of one hidden layer"):
+        make_actor(obs, expert_hidden_dims=[16, 16], train_dispatch="grouped_mm")
+    with pytest.raises(ValueError, match=r"train_dispatch must be one of .*got 'fast'"):
+        make_actor(obs, train_dispatch="fast")
 
 
 def test_dense_sparse_and_inference_paths_agree(obs: TensorDict) -> None:

@@ -59,7 +59,7 @@ actor:
   velocity_schedule: [12000, 16000]
   eval_velocity_input: estimator
   vel_obs_slice: [0, 3]
-  train_dispatch: dense      # dense | sparse (both DDP-safe)
+  train_dispatch: dense      # dense | sparse (both DDP-safe) | grouped_mm (sparse, sync-free; experimental)
   inference_dispatch: sparse # rollout / eval: each expert runs on its own samples only
   expert_group: expert
   fault_class_group: fault_class

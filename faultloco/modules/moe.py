@@ -39,7 +39,9 @@ of one hidden layer are evaluated together, in two matmuls (stacked hidden layer
 ``"sparse"`` runs each head on its own samples and touches the parameters of empty experts with a zero term
 (also DDP-safe). Without autograd or in eval mode, ``inference_dispatch="sparse"`` (default) groups samples by
 expert and runs each head on its subset only (C_active = C_enc + C_k per sample); ``"dense"`` avoids the
-per-expert host syncs, which can be faster for huge GPU batches.
+per-expert host syncs, which can be faster for huge GPU batches. ``"grouped_mm"`` (either setting; heads of one
+hidden layer) is sparse without host syncs: samples sorted by expert, one ``torch._grouped_mm`` per layer with the
+group boundaries on the device, unsorted; so it can run inside a captured PPO update (issue 6, experimental).
 """
 
 from __future__ import annotations
@@ -140,6 +142,42 @@ def classifier_route(
     return torch.where(confident, expert, torch.full_like(expert, fallback))
 
 
+def stacked_heads_dense(
+    z: torch.Tensor, expert: torch.Tensor, w1: list[torch.Tensor], b1: list[torch.Tensor], act: nn.Module,
+    w2: list[torch.Tensor], b2: list[torch.Tensor],
+) -> torch.Tensor:  # fmt: skip
+    """K one-hidden-layer heads (``w1[k]`` [H, L], ``w2[k]`` [D, H], as nn.Linear holds them) on every sample, in
+    two matmuls (stacked hidden layers, block-diagonal output layers), then each sample's own head's output."""
+    k, d_out = len(w1), w2[0].shape[0]
+    hidden = act(F.linear(z, torch.cat(w1), torch.cat(b1)))
+    y = F.linear(hidden, torch.block_diag(*w2), torch.cat(b2)).view(z.shape[0], k, d_out)
+    return y.gather(1, expert.view(-1, 1, 1).expand(-1, 1, d_out)).squeeze(1)
+
+
+def stacked_heads_grouped_mm(
+    z: torch.Tensor, expert: torch.Tensor, w1: list[torch.Tensor], b1: list[torch.Tensor], act: nn.Module,
+    w2: list[torch.Tensor], b2: list[torch.Tensor],
+) -> torch.Tensor:  # fmt: skip
+    """The same heads, each sample through its own head only, without a host sync: sort the samples by expert,
+    one ``torch._grouped_mm`` per layer (group ends as a device tensor), unsort. Every head's parameters stay in
+    the autograd graph (an empty group gets a zero gradient)."""
+    k, d_out = len(w1), w2[0].shape[0]
+    pad = -d_out % 8  # grouped_mm wants 16-byte aligned rows: zero columns up to a multiple of 8
+    order = torch.argsort(expert)
+    # samples per expert by comparison, not bincount (which reads the max on the host on CUDA)
+    ends = (expert.unsqueeze(1) == torch.arange(k, device=expert.device)).sum(0).cumsum(0).to(torch.int32)
+    sorted_expert = expert[order]
+    x = z[order]
+    hidden = torch._grouped_mm(x, torch.stack(w1).transpose(1, 2).to(x.dtype), offs=ends)
+    hidden = act(hidden + torch.stack(b1).to(hidden.dtype)[sorted_expert])
+    w_out = F.pad(torch.stack(w2), (0, 0, 0, pad)).transpose(1, 2).to(hidden.dtype)
+    y = torch._grouped_mm(hidden, w_out, offs=ends)[:, :d_out] + torch.stack(b2).to(hidden.dtype)[sorted_expert]
+    return torch.empty_like(y).index_copy(0, order, y)
+
+
+DISPATCH_MODES = ("dense", "sparse", "grouped_mm")
+
+
 def _grouped_heads(experts: nn.ModuleList) -> bool:
     """True if every head is ``Linear -> activation -> Linear`` with one activation type and one hidden width,
     the shape :meth:`_MoEBase._mix_dense_grouped` evaluates in two matmuls."""
@@ -184,8 +222,9 @@ class _MoEBase(nn.Module):
         self.num_experts = int(num_experts)
         if self.num_experts < 1:
             raise ValueError(f"num_experts must be >= 1, got {num_experts}")
-        if train_dispatch not in ("dense", "sparse") or inference_dispatch not in ("dense", "sparse"):
-            raise ValueError("train_dispatch / inference_dispatch must be 'dense' or 'sparse'")
+        for key, mode in (("train_dispatch", train_dispatch), ("inference_dispatch", inference_dispatch)):
+            if mode not in DISPATCH_MODES:
+                raise ValueError(f"{key} must be one of {DISPATCH_MODES}, got {mode!r}")
         self.train_dispatch = train_dispatch
         self.inference_dispatch = inference_dispatch
         self.obs_normalization = obs_normalization
@@ -206,6 +245,12 @@ class _MoEBase(nn.Module):
             for k in range(self.num_experts)
         )
         self._grouped = _grouped_heads(self.experts)  # dense dispatch in two matmuls (fixed by the head shapes)
+        if "grouped_mm" in (train_dispatch, inference_dispatch):
+            if not self._grouped:
+                raise ValueError(f"dispatch 'grouped_mm' needs expert heads of one hidden layer and one shape, got "
+                                 f"expert_hidden_dims={list(expert_hidden_dims)}")
+            if not hasattr(torch, "_grouped_mm"):
+                raise ValueError(f"dispatch 'grouped_mm' needs torch._grouped_mm (torch {torch.__version__} lacks it)")
 
     # -- observation helpers -------------------------------------------------------------------------------
     @staticmethod
@@ -226,14 +271,15 @@ class _MoEBase(nn.Module):
         return obs[key].reshape(lead).long()
 
     # -- dispatch -------------------------------------------------------------------------------------------
-    def _use_sparse(self) -> bool:
-        if torch.is_grad_enabled() and self.training:
-            return self.train_dispatch == "sparse"
-        return self.inference_dispatch == "sparse"
+    def _dispatch_mode(self) -> str:
+        return self.train_dispatch if torch.is_grad_enabled() and self.training else self.inference_dispatch
 
     def mix_experts(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
         """Output of the selected expert per sample. ``z`` [B, L], ``expert`` [B] long -> [B, output_dim]."""
-        if not self._use_sparse():
+        mode = self._dispatch_mode()
+        if mode == "grouped_mm":
+            return stacked_heads_grouped_mm(z, expert, *self._stacked_head_params())
+        if mode == "dense":
             if self._grouped:
                 return self._mix_dense_grouped(z, expert)
             onehot = F.one_hot(expert, self.num_experts)
@@ -259,6 +305,13 @@ class _MoEBase(nn.Module):
                 out.index_copy_(0, idx, y)
         return out
 
+    def _stacked_head_params(self) -> tuple:
+        """The heads' own parameters (checkpoints unchanged) as the ``stacked_heads_*`` functions take them: hidden
+        weights and biases, the activation, and the output layers scattered to their joints."""
+        first = [h.mlp[0] for h in self.experts]
+        w2, b2 = zip(*(h.full_output_layer() for h in self.experts))
+        return [lin.weight for lin in first], [lin.bias for lin in first], self.experts[0].mlp[1], list(w2), list(b2)
+
     def _mix_dense_grouped(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
         """Dense dispatch with every head evaluated at once: two matmuls instead of two per head.
 
@@ -267,15 +320,7 @@ class _MoEBase(nn.Module):
         The parameters stay the heads' own (checkpoints unchanged), so each gets exactly the gradient of the
         per-head loop; only the float summation order differs.
         """
-        heads = list(self.experts)
-        first = [h.mlp[0] for h in heads]
-        hidden = heads[0].mlp[1](
-            F.linear(z, torch.cat([lin.weight for lin in first]), torch.cat([lin.bias for lin in first]))
-        )
-        weights, biases = zip(*(h.full_output_layer() for h in heads))
-        y = F.linear(hidden, torch.block_diag(*weights), torch.cat(biases))
-        y = y.view(z.shape[0], self.num_experts, self.output_dim)
-        return y.gather(1, expert.view(-1, 1, 1).expand(-1, 1, self.output_dim)).squeeze(1)
+        return stacked_heads_dense(z, expert, *self._stacked_head_params())
 
     # -- rsl-rl contract: recurrent no-ops -----------------------------------------------------------------
     def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
