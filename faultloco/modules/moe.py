@@ -726,8 +726,9 @@ class MoEActor(_MoEBase):
             if self.expert_group in obs.keys():
                 label = obs[self.expert_group].reshape(-1).long()
                 t["Aux/routing_acc"] = (self.class_to_expert[pred] == label).float().mean()
-        routed = self.routed_experts(obs)
-        counts = torch.bincount(routed, minlength=self.num_experts)
+        routed = self.routed_experts(obs).reshape(-1)
+        # by comparison: bincount would read its maximum on the host (one more sync per update on CUDA)
+        counts = (routed.unsqueeze(1) == torch.arange(self.num_experts, device=routed.device)).sum(0)
         stds = self.expert_action_std()
         for k in range(self.num_experts):
             t[f"MoE/expert_{k}_count"] = counts[k]
