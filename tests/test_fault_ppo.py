@@ -168,7 +168,7 @@ def test_cuda_graph_update_refuses_sparse_train_dispatch() -> None:
     cfg = small_train_cfg("moe")
     cfg["algorithm"]["cuda_graph_update"] = True
     cfg["actor"]["train_dispatch"] = "sparse"
-    with pytest.raises(ValueError, match=r"actor\.train_dispatch=sparse \(use dense\)") as err:
+    with pytest.raises(ValueError, match=r"actor\.train_dispatch=sparse \(use dense or grouped_mm\)") as err:
         build_and_update(cfg, do_update=False)
     assert "critic.train_dispatch" not in str(err.value)  # the critic kept dense dispatch
 

@@ -142,12 +142,22 @@ def classifier_route(
     return torch.where(confident, expert, torch.full_like(expert, fallback))
 
 
+def expert_counts(expert: torch.Tensor, num_experts: int) -> torch.Tensor:
+    """Samples per expert ``[K]`` for a flat index tensor, by comparison with ``arange(K)``: ``torch.bincount``
+    reads the index maximum on the host on CUDA (a sync, and no CUDA-graph capture)."""
+    return (expert.unsqueeze(1) == torch.arange(num_experts, device=expert.device)).sum(0)
+
+
 def stacked_heads_dense(
     z: torch.Tensor, expert: torch.Tensor, w1: list[torch.Tensor], b1: list[torch.Tensor], act: nn.Module,
     w2: list[torch.Tensor], b2: list[torch.Tensor],
 ) -> torch.Tensor:  # fmt: skip
     """K one-hidden-layer heads (``w1[k]`` [H, L], ``w2[k]`` [D, H], as nn.Linear holds them) on every sample, in
-    two matmuls (stacked hidden layers, block-diagonal output layers), then each sample's own head's output."""
+    two matmuls instead of two per head, then each sample's own head's output.
+
+    The hidden layers are stacked into one ``[K*H, L]`` matmul and the output layers into one block-diagonal
+    ``[K*D, K*H]`` matmul whose off-diagonal blocks are exact zeros, so each head's parameters get exactly the
+    gradient of a per-head loop; only the float summation order differs."""
     k, d_out = len(w1), w2[0].shape[0]
     hidden = act(F.linear(z, torch.cat(w1), torch.cat(b1)))
     y = F.linear(hidden, torch.block_diag(*w2), torch.cat(b2)).view(z.shape[0], k, d_out)
@@ -164,8 +174,7 @@ def stacked_heads_grouped_mm(
     k, d_out = len(w1), w2[0].shape[0]
     pad = -d_out % 8  # grouped_mm wants 16-byte aligned rows: zero columns up to a multiple of 8
     order = torch.argsort(expert)
-    # samples per expert by comparison, not bincount (which reads the max on the host on CUDA)
-    ends = (expert.unsqueeze(1) == torch.arange(k, device=expert.device)).sum(0).cumsum(0).to(torch.int32)
+    ends = expert_counts(expert, k).cumsum(0).to(torch.int32)
     sorted_expert = expert[order]
     x = z[order]
     hidden = torch._grouped_mm(x, torch.stack(w1).transpose(1, 2).to(x.dtype), offs=ends)
@@ -180,7 +189,7 @@ DISPATCH_MODES = ("dense", "sparse", "grouped_mm")
 
 def _grouped_heads(experts: nn.ModuleList) -> bool:
     """True if every head is ``Linear -> activation -> Linear`` with one activation type and one hidden width,
-    the shape :meth:`_MoEBase._mix_dense_grouped` evaluates in two matmuls."""
+    the shape :func:`stacked_heads_dense` and :func:`stacked_heads_grouped_mm` evaluate."""
     shapes = set()
     for head in experts:
         layers = list(head.mlp)
@@ -281,7 +290,7 @@ class _MoEBase(nn.Module):
             return stacked_heads_grouped_mm(z, expert, *self._stacked_head_params())
         if mode == "dense":
             if self._grouped:
-                return self._mix_dense_grouped(z, expert)
+                return stacked_heads_dense(z, expert, *self._stacked_head_params())
             onehot = F.one_hot(expert, self.num_experts)
             out = None
             for k, head in enumerate(self.experts):
@@ -311,16 +320,6 @@ class _MoEBase(nn.Module):
         first = [h.mlp[0] for h in self.experts]
         w2, b2 = zip(*(h.full_output_layer() for h in self.experts))
         return [lin.weight for lin in first], [lin.bias for lin in first], self.experts[0].mlp[1], list(w2), list(b2)
-
-    def _mix_dense_grouped(self, z: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
-        """Dense dispatch with every head evaluated at once: two matmuls instead of two per head.
-
-        The heads' hidden layers are stacked into one ``[K*H, L]`` matmul, and their output layers (each scattered
-        to its joints) into one block-diagonal ``[K*out, K*H]`` matmul whose off-diagonal blocks are exact zeros.
-        The parameters stay the heads' own (checkpoints unchanged), so each gets exactly the gradient of the
-        per-head loop; only the float summation order differs.
-        """
-        return stacked_heads_dense(z, expert, *self._stacked_head_params())
 
     # -- rsl-rl contract: recurrent no-ops -----------------------------------------------------------------
     def reset(self, dones: torch.Tensor | None = None, hidden_state: HiddenState = None) -> None:
@@ -726,9 +725,7 @@ class MoEActor(_MoEBase):
             if self.expert_group in obs.keys():
                 label = obs[self.expert_group].reshape(-1).long()
                 t["Aux/routing_acc"] = (self.class_to_expert[pred] == label).float().mean()
-        routed = self.routed_experts(obs).reshape(-1)
-        # by comparison: bincount would read its maximum on the host (one more sync per update on CUDA)
-        counts = (routed.unsqueeze(1) == torch.arange(self.num_experts, device=routed.device)).sum(0)
+        counts = expert_counts(self.routed_experts(obs), self.num_experts)
         stds = self.expert_action_std()
         for k in range(self.num_experts):
             t[f"MoE/expert_{k}_count"] = counts[k]

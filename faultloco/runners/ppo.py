@@ -293,7 +293,7 @@ class FaultPPO(PPO):
         for name, model in (("actor", self.actor), ("critic", self.critic)):
             if getattr(model, "train_dispatch", None) == "sparse":
                 # sparse dispatch sizes each expert's batch with nonzero(): a host sync, data-dependent shapes
-                reasons.append(f"{name}.train_dispatch=sparse (use dense)")
+                reasons.append(f"{name}.train_dispatch=sparse (use dense or grouped_mm)")
         if reasons:
             raise ValueError(f"cuda_graph_update is not supported with: {', '.join(reasons)}")
 
