@@ -24,6 +24,8 @@ from torch.distributions import Normal
 
 from rsl_rl.modules.distribution import GaussianDistribution
 
+from .expert_rows import expert_rows
+
 __all__ = ["MoEGaussianDistribution", "SyncFreeGaussianDistribution"]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -95,7 +97,7 @@ class MoEGaussianDistribution(GaussianDistribution):
                 raise ValueError("MoEGaussianDistribution.update needs the per-sample expert index")
             expert = torch.zeros(mlp_output.shape[:-1], dtype=torch.long, device=mlp_output.device)
         expert = expert.long()
-        std = self.expert_std()[expert]  # [..., A]; gather -> unselected rows get an exact zero gradient
+        std = expert_rows(self.expert_std(), expert)  # [..., A]; unselected rows get an exact zero gradient
         mask = self.active_mask[expert]
         self._mean = mlp_output
         self._std = std

@@ -58,6 +58,7 @@ from rsl_rl.utils import resolve_class, resolve_nn_activation, unpad_trajectorie
 
 from .aux import HistoryNet, build_aux_net
 from .distribution import MoEGaussianDistribution
+from .expert_rows import expert_rows
 
 __all__ = [
     "MoEActor", "MoECritic", "ExpertHead", "classifier_route", "make_mlp", "ROUTING_MODES", "VELOCITY_MODES",
@@ -178,9 +179,10 @@ def stacked_heads_grouped_mm(
     sorted_expert = expert[order]
     x = z[order]
     hidden = torch._grouped_mm(x, torch.stack(w1).transpose(1, 2).to(x.dtype), offs=ends)
-    hidden = act(hidden + torch.stack(b1).to(hidden.dtype)[sorted_expert])
+    hidden = act(hidden + expert_rows(torch.stack(b1).to(hidden.dtype), sorted_expert))
     w_out = F.pad(torch.stack(w2), (0, 0, 0, pad)).transpose(1, 2).to(hidden.dtype)
-    y = torch._grouped_mm(hidden, w_out, offs=ends)[:, :d_out] + torch.stack(b2).to(hidden.dtype)[sorted_expert]
+    y = torch._grouped_mm(hidden, w_out, offs=ends)[:, :d_out]
+    y = y + expert_rows(torch.stack(b2).to(hidden.dtype), sorted_expert)
     return torch.empty_like(y).index_copy(0, order, y)
 
 
