@@ -36,5 +36,7 @@ for pair in $PAIRS; do
     else deploy+=("$size=$OUT/eval_sizes/$name/compare.json"); fi
   done
 done
-(( ${#oracle[@]} )) && python "$here/plot_sizes.py" --out "$OUT/eval_sizes/fig5_oracle" "${oracle[@]}"
-(( ${#deploy[@]} )) && python "$here/plot_sizes.py" --out "$OUT/eval_sizes/fig5" "${deploy[@]}"
+status=0  # a setting left out of SETTINGS is no failure
+if (( ${#oracle[@]} )); then python "$here/plot_sizes.py" --out "$OUT/eval_sizes/fig5_oracle" "${oracle[@]}" || status=1; fi
+if (( ${#deploy[@]} )); then python "$here/plot_sizes.py" --out "$OUT/eval_sizes/fig5" "${deploy[@]}" || status=1; fi
+exit $status

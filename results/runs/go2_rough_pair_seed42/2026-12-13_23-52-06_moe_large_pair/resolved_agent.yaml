@@ -86,15 +86,15 @@ actor:
     - 5
     - 9
   class_to_expert: null
-  routing: label
+  routing: scheduled
   routing_schedule:
-  - 12000
-  - 16000
+  - 600
+  - 900
   eval_routing: classifier
-  velocity_input: 'true'
+  velocity_input: scheduled
   velocity_schedule:
-  - 12000
-  - 16000
+  - 600
+  - 900
   eval_velocity_input: estimator
   vel_obs_slice:
   - 0
