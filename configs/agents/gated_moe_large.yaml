@@ -58,4 +58,4 @@ critic:
   obs_normalization: false
   expert_group: expert
   train_dispatch: dense      # dense | sparse, as the actor's
-  inference_dispatch: sparse
+  inference_dispatch: dense
