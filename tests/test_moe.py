@@ -410,3 +410,45 @@ def test_classifier_gate_routes_in_training_too(obs: TensorDict) -> None:
     with pytest.raises(ValueError, match="classifier_fallback_expert=4 is not an expert"):
         make_actor(obs, classifier_fallback_expert=4)
 
+
+
+def test_held_bernoulli_keeps_the_rate_and_persists() -> None:
+    from faultloco.modules.moe import held_bernoulli
+
+    torch.manual_seed(11)
+    p, shape = torch.tensor(0.3), torch.Size([20000])
+    for hold, flip_rate in ((1, 2 * 0.3 * 0.7), (20, 2 * 0.3 * 0.7 / 20)):
+        prev, flips, rate = None, [], []
+        for _ in range(40):
+            draw = held_bernoulli(prev, p, shape, hold)
+            if prev is not None:
+                flips.append((draw != prev).float().mean().item())
+            rate.append(draw.float().mean().item())
+            prev = draw
+        assert abs(sum(rate) / len(rate) - 0.3) < 0.02, (hold, rate)
+        assert abs(sum(flips) / len(flips) - flip_rate) < 0.25 * flip_rate, (hold, flips)
+    assert held_bernoulli(torch.ones(3, dtype=torch.bool), torch.tensor(0.0), torch.Size([4]), 20).shape == (4,)
+
+
+def test_scheduled_routing_held_over_rollout_steps(obs: TensorDict) -> None:
+    """With schedule_hold_steps the routing source of an env persists from step to step; without, it flips freely."""
+    flips = {}
+    for hold in (1, 200):
+        torch.manual_seed(12)
+        actor = make_actor(obs, routing="scheduled", routing_schedule=[0, 2], schedule_hold_steps=hold)
+        actor.step_schedule()  # p = 0.5
+        disagree = obs.clone()
+        with torch.no_grad():
+            disagree["expert"] = (actor.classifier_expert(obs) + 1) % 4  # the label never equals the classifier
+            used = []
+            for _ in range(6):
+                actor(disagree, stochastic_output=True)
+                used.append(actor.last_decision_record()["moe_expert_used"])
+        flips[hold] = sum(int((a != b).sum()) for a, b in zip(used, used[1:]))
+    assert flips[1] > 100  # 5 transitions x 64 envs x 0.5 expected = 160
+    assert flips[200] < 20  # expected 5 x 64 x 0.5 / 200 < 1
+
+
+def test_schedule_hold_steps_must_be_positive(obs: TensorDict) -> None:
+    with pytest.raises(ValueError, match="schedule_hold_steps"):
+        make_actor(obs, routing="scheduled", schedule_hold_steps=0)

@@ -57,6 +57,7 @@ actor:
   classifier_fallback_expert: 0
   velocity_input: "true"     # "true" | estimator | scheduled  (quote "true": YAML would make it a bool)
   velocity_schedule: [12000, 16000]
+  schedule_hold_steps: 1     # scheduled draws persist ~this many rollout steps (1 = a fresh draw every step)
   eval_velocity_input: estimator
   vel_obs_slice: [0, 3]
   train_dispatch: dense      # dense | sparse (both DDP-safe) | grouped_mm (sparse, sync-free; experimental)

@@ -20,7 +20,11 @@ Routing (actor). The expert index comes from
 - ``"classifier"``: ``class_to_expert[argmax(FaultClassifier(estimator history))]``;
 - ``"scheduled"``: per sample, the classifier with probability p, else the label; p ramps linearly from 0 to 1
   between ``routing_schedule = [start_update, end_update]``. The update count is the registered buffer
-  ``update_counter`` (saved in the state_dict), advanced by ``step_schedule()`` once per PPO update.
+  ``update_counter`` (saved in the state_dict), advanced by ``step_schedule()`` once per PPO update. With
+  ``schedule_hold_steps = H > 1`` a sample's draw persists over rollout steps (redrawn with probability 1/H per
+  step, :func:`held_bernoulli`): the marginal stays p, but the policy then acts on its classifier for stretches of
+  about H steps, as it does at deployment, and the classifier sees the gait a wrong expert produces. With
+  independent draws per step (H = 1) a misrouted step is undone at the next one with probability 1 - p.
 
 The base velocity slot ``vel_obs_slice`` of the actor input is filled from ``velocity_input``: ``"true"`` (as in
 the obs), ``"estimator"`` (the detached VelocityEstimator prediction) or ``"scheduled"`` (``velocity_schedule``).
@@ -187,6 +191,18 @@ def stacked_heads_grouped_mm(
 
 
 DISPATCH_MODES = ("dense", "sparse", "grouped_mm")
+
+
+def held_bernoulli(prev: torch.Tensor | None, p: torch.Tensor, shape: torch.Size, hold: int) -> torch.Tensor:
+    """Bernoulli(p) draws of ``shape`` (on ``p``'s device) that persist: each sample keeps its previous draw and is
+    redrawn with probability ``1 / hold``, so a draw lasts ``hold`` calls on average and the fraction of True
+    samples stays p (it follows a changing p within about ``hold`` calls). Fresh draws for ``hold = 1``, without a
+    previous draw or when the shape changed."""
+    fresh = torch.rand(shape, device=p.device) < p
+    if hold <= 1 or prev is None or prev.shape != fresh.shape:
+        return fresh
+    redraw = torch.rand(shape, device=p.device) < 1.0 / hold
+    return torch.where(redraw, fresh, prev)
 
 
 def _grouped_heads(experts: nn.ModuleList) -> bool:
@@ -359,6 +375,7 @@ class MoEActor(_MoEBase):
         classifier_fallback_expert: int = 0,
         velocity_input: str = "true",
         velocity_schedule: tuple[int, int] | list[int] = (0, 1),
+        schedule_hold_steps: int = 1,
         eval_velocity_input: str = "estimator",
         vel_obs_slice: tuple[int, int] | list[int] | None = (0, 3),
         estimator_cfg: dict | str | None = "mlp",
@@ -415,6 +432,10 @@ class MoEActor(_MoEBase):
         self.classifier_fallback_expert = int(classifier_fallback_expert)
         self.routing_schedule = (int(routing_schedule[0]), int(routing_schedule[1]))
         self.velocity_schedule = (int(velocity_schedule[0]), int(velocity_schedule[1]))
+        if int(schedule_hold_steps) < 1:
+            raise ValueError(f"MoEActor: schedule_hold_steps={schedule_hold_steps} must be >= 1")
+        self.schedule_hold_steps = int(schedule_hold_steps)
+        self._held_draws: dict[str, torch.Tensor] = {}  # rollout state of the scheduled draws; not checkpointed
         self.vel_obs_slice = None if vel_obs_slice is None else (int(vel_obs_slice[0]), int(vel_obs_slice[1]))
         if self.vel_obs_slice is not None:
             s0, s1 = self.vel_obs_slice
@@ -503,6 +524,14 @@ class MoEActor(_MoEBase):
         start, end = schedule
         return ((self.update_counter.float() - start) / max(end - start, 1)).clamp(0.0, 1.0)
 
+    def _scheduled_draw(self, name: str, shape: torch.Size, p: torch.Tensor) -> torch.Tensor:
+        """Per-sample "use the learned input" draws with probability p, held over rollout steps per
+        ``schedule_hold_steps``."""
+        draw = held_bernoulli(self._held_draws.get(name), p, shape, self.schedule_hold_steps)
+        if self.schedule_hold_steps > 1:
+            self._held_draws[name] = draw
+        return draw
+
     def schedule_probs(self) -> dict[str, float]:
         """Current probability of classifier routing / estimator velocity in training mode."""
         p_r = {"label": 0.0, "classifier": 1.0}.get(self.routing)
@@ -556,7 +585,7 @@ class MoEActor(_MoEBase):
         if mode == "classifier":
             return cls_expert
         label = self._read_index(obs, self.expert_group, lead)
-        use_cls = torch.rand(lead, device=cls_expert.device) < self._ramp(self.routing_schedule)
+        use_cls = self._scheduled_draw("routing", lead, self._ramp(self.routing_schedule))
         return torch.where(use_cls, cls_expert, label)
 
     def _velocity(self, obs: TensorDict, x: torch.Tensor, mode: str) -> torch.Tensor | None:
@@ -566,7 +595,7 @@ class MoEActor(_MoEBase):
         if mode == "estimator":
             return est
         s0, s1 = self.vel_obs_slice  # type: ignore[misc]
-        use_est = torch.rand(x.shape[:-1], device=x.device) < self._ramp(self.velocity_schedule)
+        use_est = self._scheduled_draw("velocity", x.shape[:-1], self._ramp(self.velocity_schedule))
         return torch.where(use_est.unsqueeze(-1), est, x[..., s0:s1])
 
     def actor_input(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
