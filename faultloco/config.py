@@ -89,15 +89,23 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), yaml.safe_load(raw) if raw != "" else ""
 
 
-def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: str = "config") -> dict:
-    """Set existing keys; an unknown key raises ConfigError naming it and what exists at that level."""
+def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: str = "config",
+                    newer: dict | None = None) -> dict:
+    """Set existing keys; an unknown key raises ConfigError naming it and what exists at that level.
+
+    ``newer`` (a resumed run's shipped config) also admits keys the run's saved config predates: an override may set
+    a key that exists at the same place in ``newer`` (its subtree is copied in first); every other value stays the
+    run's own."""
     out = copy.deepcopy(cfg)
     items = [parse_override(o) for o in overrides] if isinstance(overrides, list) else [
         (k.split("."), v) for k, v in overrides.items()
     ]
     for path, value in items:
-        node = out
+        node, ref = out, newer
         for depth, part in enumerate(path):
+            ref = ref.get(part) if isinstance(ref, dict) else None
+            if isinstance(node, dict) and part not in node and ref is not None:
+                node[part] = copy.deepcopy(ref)  # a key added to the shipped config after the run was made
             if not isinstance(node, dict) or part not in node:
                 where = ".".join(path[:depth]) or "<top>"
                 keys = sorted(node) if isinstance(node, dict) else []

@@ -343,3 +343,33 @@ def test_bench_ppo_writes_its_json(tmp_path):
     (row,) = data["results"]
     assert row["agent"] == "mlp_large" and row["num_envs"] == 16 and row["update_ms"] > 0
     assert [p.name for p in tmp_path.iterdir()] == ["ppo.json"]  # written atomically: no temporary file left
+
+
+def test_apply_overrides_admits_keys_of_the_newer_config():
+    from faultloco.config import ConfigError, apply_overrides
+
+    run_cfg = {"actor": {"routing": "label", "width": 32}}
+    shipped = {"actor": {"routing": "label", "width": 128, "hold": 1, "extra": {"a": 1, "b": 2}}}
+    out = apply_overrides(run_cfg, ["actor.hold=250", "actor.extra.b=5"], newer=shipped)
+    assert out == {"actor": {"routing": "label", "width": 32, "hold": 250, "extra": {"a": 1, "b": 5}}}
+    assert run_cfg == {"actor": {"routing": "label", "width": 32}}  # the input is not modified
+    with pytest.raises(ConfigError, match="unknown key 'actor.hold'"):
+        apply_overrides(run_cfg, ["actor.hold=250"])  # without the newer config it is still unknown
+    with pytest.raises(ConfigError, match="unknown key 'actor.nope'"):
+        apply_overrides(run_cfg, ["actor.nope=1"], newer=shipped)
+
+
+def test_resume_overrides_a_key_the_run_predates(runs, tmp_path):
+    """A run saved before a config key existed can still be resumed with an override of that key."""
+    old = tmp_path / "old_run"
+    shutil.copytree(runs["moe"], old)
+    agent = yaml.safe_load((old / "resolved_agent.yaml").read_text())
+    del agent["actor"]["schedule_hold_steps"]
+    (old / "resolved_agent.yaml").write_text(yaml.safe_dump(agent))
+    argv = ["--resume", str(old), "--device", "cpu", "--max-iterations", "3",
+            "agent.actor.routing=scheduled", "agent.actor.schedule_hold_steps=7"]
+    assert train_cli.main(argv) == 0
+    resumed = yaml.safe_load((old / "resolved_agent.yaml").read_text())
+    assert resumed["actor"]["schedule_hold_steps"] == 7 and resumed["actor"]["routing"] == "scheduled"
+    assert resumed["actor"]["encoder_hidden_dims"] == agent["actor"]["encoder_hidden_dims"]
+    assert sorted(list_checkpoints(old))[-1] == 2

@@ -55,25 +55,38 @@ def check_name(kind: str, name: str) -> None:
         raise CLIError(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(valid)}")
 
 
-def resolve_task_cfg(base: dict | str, overrides: list[str]) -> dict:
-    """A task config (a name, or an already resolved dict of a run) with overrides applied."""
+def _shipped_cfg(kind: str, name: str | None) -> dict | None:
+    """The current ``configs/<kind>s/<name>.yaml``, or None if there is no such config any more."""
+    try:
+        return load_named(kind, name) if name else None
+    except ConfigError:
+        return None
+
+
+def resolve_task_cfg(base: dict | str, overrides: list[str], shipped: str | None = None) -> dict:
+    """A task config (a name, or an already resolved dict of a run) with overrides applied. For a run's dict,
+    ``shipped`` names its task: an override may then also set a key that was added to that config later."""
     if isinstance(base, str):
         check_name("task", base)
         cfg = load_named("task", base)
         cfg["name"] = base
     else:
         cfg = base
-    return apply_overrides(cfg, overrides, source="task config") if overrides else dict(cfg)
+    if not overrides:
+        return dict(cfg)
+    return apply_overrides(cfg, overrides, source="task config", newer=_shipped_cfg("task", shipped))
 
 
-def resolve_agent_cfg(base: dict | str, overrides: list[str]) -> dict:
-    """An agent (train_cfg) config by name or dict, with overrides applied."""
+def resolve_agent_cfg(base: dict | str, overrides: list[str], shipped: str | None = None) -> dict:
+    """An agent (train_cfg) config by name or dict, with overrides applied; ``shipped`` as for tasks."""
     if isinstance(base, str):
         check_name("agent", base)
         cfg = load_named("agent", base)
     else:
         cfg = base
-    return apply_overrides(cfg, overrides, source="agent config") if overrides else dict(cfg)
+    if not overrides:
+        return dict(cfg)
+    return apply_overrides(cfg, overrides, source="agent config", newer=_shipped_cfg("agent", shipped))
 
 
 def check_num_envs(n: int | None) -> None:

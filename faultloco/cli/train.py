@@ -137,8 +137,8 @@ def _plan(args: argparse.Namespace) -> dict:
         meta = run.meta
         plan.update(
             run=run, run_dir=run.path, ckpt_path=ckpt_path, ckpt=ckpt, task=run.task, agent=run.agent,
-            task_cfg=resolve_task_cfg(copy.deepcopy(run.task_cfg), task_ovr),
-            agent_cfg=resolve_agent_cfg(copy.deepcopy(run.agent_cfg), agent_ovr),
+            task_cfg=resolve_task_cfg(copy.deepcopy(run.task_cfg), task_ovr, shipped=run.task),
+            agent_cfg=resolve_agent_cfg(copy.deepcopy(run.agent_cfg), agent_ovr, shipped=run.agent),
             num_envs=args.num_envs or int(meta.get("num_envs", DEFAULT_NUM_ENVS)),
             seed=args.seed if args.seed is not None else int(meta.get("seed", 42)),
             max_iterations=args.max_iterations or int(meta.get("max_iterations", DEFAULT_MAX_ITERATIONS)),
