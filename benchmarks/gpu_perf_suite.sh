@@ -33,6 +33,8 @@ mkdir -p /tmp/suite && cp "$OUT"/equiv_*.json /tmp/suite/ 2>/dev/null
 step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 30 --out "$OUT/equiv_random.json"
 step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph.json" env.cuda_graph=true
+step env_graph_compiled 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \
+  --out "$OUT/env_graph_compiled.json" env.cuda_graph=true env.compile_rewards=true  # fused reward terms
 step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_eager.json" env.cuda_graph=false
 for n in 4096 16384; do  # device time per phase of the eager step (what each phase costs once captured)

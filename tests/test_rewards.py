@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import pytest
@@ -457,3 +458,22 @@ def test_roll_pitch_from_gravity_matches_quaternion_angles():
     assert wrap.abs().max() < 1e-4
     assert (pitch - pitch_q).abs().max() < 2e-3  # asin is steep near +-pi/2: compare away from float rounding
     assert (pitch - pitch_q).abs().median() < 1e-6
+
+
+@pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="torch.compile on CPU needs a C++ compiler")
+def test_compiled_terms_match_eager(rough_env):
+    """env.compile_rewards: the compiled weighted terms equal the eager ones on a real rough-terrain state."""
+    from faultloco.config import load_named
+
+    cfg = load_named("task", "go2_rough")["rewards"]
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(3):
+        rough_env.step(0.5 * torch.randn(rough_env.num_envs, 12, generator=gen))
+    n, dt = rough_env.num_envs, rough_env.step_dt
+    eager = RewardManager(cfg, n, "cpu", dt)
+    compiled = RewardManager(cfg, n, "cpu", dt, compile_terms=True)
+    for _ in range(2):  # the second call runs the cached compiled graph
+        r_eager, r_compiled = eager.compute(rough_env.state), compiled.compute(rough_env.state)
+        torch.testing.assert_close(r_compiled, r_eager, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(compiled.step_terms, eager.step_terms, rtol=1e-5, atol=1e-5)
+    assert compiled.names == eager.names

@@ -43,6 +43,7 @@ env:
   # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps. Checked on an
   # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).
   cuda_graph: true
+  compile_rewards: false     # torch.compile the 25 reward terms into fused kernels (experimental; not yet measured on a GPU)
   seed: 42
 
 robot:

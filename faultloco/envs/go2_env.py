@@ -37,7 +37,8 @@ from faultloco.envs.state import StepState
 from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
 
-ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph"}
+ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph",
+            "compile_rewards"}
 ROBOT_KEYS = {"kp", "kd"}
 ACTION_KEYS = {"clip", "ema_alpha", "scale"}
 TOP_KEYS = {
@@ -141,7 +142,8 @@ class FaultLocoEnv(VecEnv):
         self.curriculum.bind_fault_classes(self.faults.class_names)
         self.observations = ObservationManager(cfg.get("observations", {}), n, dev, self.num_experts, generator=g)
         self.rewards = RewardManager(
-            cfg.get("rewards", {}), n, dev, self.step_dt, episode_length_s=self.max_episode_length * self.step_dt
+            cfg.get("rewards", {}), n, dev, self.step_dt, episode_length_s=self.max_episode_length * self.step_dt,
+            compile_terms=bool(cfg.get("env", {}).get("compile_rewards", False)),
         )
         self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, self._nominal_parameters())
         self._pose_points = pose_scan_points().to(dev)

@@ -354,7 +354,10 @@ class RewardManager:
         device: torch.device | str,
         dt: float,
         episode_length_s: float = 20.0,
+        compile_terms: bool = False,
     ):
+        """``compile_terms``: evaluate the weighted terms through ``torch.compile`` (one graph, no breaks allowed),
+        which fuses the terms' elementwise ops into a few generated kernels; compiled on the first step."""
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.dt = float(dt)
@@ -367,6 +370,10 @@ class RewardManager:
         """Weighted, gated, dt-scaled value of each active term at the last step [N, T]."""
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=self.device)
         """Number of (env, term) entries zeroed because they were NaN/inf, since construction."""
+        self._weighted_terms = (
+            torch.compile(self._eval_weighted_terms, dynamic=False, fullgraph=True) if compile_terms
+            else self._eval_weighted_terms
+        )
 
     @staticmethod
     def _parse(cfg: dict):
@@ -396,12 +403,16 @@ class RewardManager:
             factors.extend(f)
         return names, fns, params, weights, factors
 
-    def compute(self, s: StepState) -> torch.Tensor:
-        """Total reward [N] of this step; updates episode sums and `step_terms`."""
+    def _eval_weighted_terms(self, s: StepState) -> torch.Tensor:
+        """Every active term, weighted, gated and dt-scaled, [N, T] (pure: no buffer is written)."""
         regime = s.num_legs_down.clamp(0, MAX_LEGS_DOWN)
         gain = self._factors[:, regime].T * (self._weights * self.dt)  # [N, T]
         # one stack and one multiply for all terms (a per-term scale-and-store is two kernels per term on the GPU)
-        terms = torch.stack([fn(s, **params) for fn, params in zip(self._fns, self._params)], dim=-1) * gain
+        return torch.stack([fn(s, **params) for fn, params in zip(self._fns, self._params)], dim=-1) * gain
+
+    def compute(self, s: StepState) -> torch.Tensor:
+        """Total reward [N] of this step; updates episode sums and `step_terms`."""
+        terms = self._weighted_terms(s)
         finite = torch.isfinite(terms)
         self.nonfinite_count += (~finite).sum()
         self.step_terms.copy_(terms.masked_fill_(~finite, 0.0))
