@@ -441,9 +441,11 @@ def test_scheduled_routing_held_over_rollout_steps(obs: TensorDict) -> None:
         with torch.no_grad():
             disagree["expert"] = (actor.classifier_expert(obs) + 1) % 4  # the label never equals the classifier
             used = []
-            for _ in range(6):
+            for step in range(6):
                 actor(disagree, stochastic_output=True)
                 used.append(actor.last_decision_record()["moe_expert_used"])
+                if step == 2:  # a call on another batch shape (e.g. the whole rollout) leaves the envs' draws alone
+                    actor(torch.cat([disagree, disagree]))
         flips[hold] = sum(int((a != b).sum()) for a, b in zip(used, used[1:]))
     assert flips[1] > 100  # 5 transitions x 64 envs x 0.5 expected = 160
     assert flips[200] < 20  # expected 5 x 64 x 0.5 / 200 < 1

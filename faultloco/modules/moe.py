@@ -435,7 +435,7 @@ class MoEActor(_MoEBase):
         if int(schedule_hold_steps) < 1:
             raise ValueError(f"MoEActor: schedule_hold_steps={schedule_hold_steps} must be >= 1")
         self.schedule_hold_steps = int(schedule_hold_steps)
-        self._held_draws: dict[str, torch.Tensor] = {}  # rollout state of the scheduled draws; not checkpointed
+        self._held_draws: dict[tuple, torch.Tensor] = {}  # rollout state of the scheduled draws; not checkpointed
         self.vel_obs_slice = None if vel_obs_slice is None else (int(vel_obs_slice[0]), int(vel_obs_slice[1]))
         if self.vel_obs_slice is not None:
             s0, s1 = self.vel_obs_slice
@@ -527,9 +527,10 @@ class MoEActor(_MoEBase):
     def _scheduled_draw(self, name: str, shape: torch.Size, p: torch.Tensor) -> torch.Tensor:
         """Per-sample "use the learned input" draws with probability p, held over rollout steps per
         ``schedule_hold_steps``."""
-        draw = held_bernoulli(self._held_draws.get(name), p, shape, self.schedule_hold_steps)
+        key = (name, tuple(shape))  # by shape too: a call on another batch (a whole rollout) keeps the envs' draws
+        draw = held_bernoulli(self._held_draws.get(key), p, shape, self.schedule_hold_steps)
         if self.schedule_hold_steps > 1:
-            self._held_draws[name] = draw
+            self._held_draws[key] = draw
         return draw
 
     def schedule_probs(self) -> dict[str, float]:
