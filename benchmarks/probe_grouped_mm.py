@@ -10,7 +10,9 @@ captured. ``train_dispatch=grouped_mm`` uses ``torch._grouped_mm``, which takes 
 device tensor: sort the samples by expert, run one grouped matmul per layer, unsort. This probe times one head stage (Linear-ELU-Linear, K heads, the MoE Large
 shapes by default) forward + backward both ways, eagerly and, on CUDA, captured in a CUDA graph (a capture that
 needs a host sync fails, and the probe reports that), and checks that outputs and gradients agree.
-On CPU it runs the agreement check only (a smoke test); the timings mean something on the GPU.
+On CPU it runs the agreement check only (a smoke test); the timings mean something on the GPU. On an H100 with
+torch 2.11 (seventh session, docs/benchmarks.md) it did not pay: 27.6 ms against 2.1 ms dense in float32, and the
+float32 grouped matmul could not be captured.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Per-sample rows of a small per-expert parameter table, with a cheap backward.
+"""Sync-free per-expert helpers: one-hot, counts, and per-sample rows of a small table with a cheap backward.
 
 ``table[expert]`` (advanced indexing) is exact, but its backward is ``index_put_`` with accumulation, whose CUDA
 kernel serialises over duplicate indices. A PPO mini-batch sends 98,304 samples into 4 expert rows, and on an
@@ -11,7 +11,18 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["expert_rows"]
+__all__ = ["expert_counts", "expert_one_hot", "expert_rows"]
+
+
+def expert_one_hot(expert: torch.Tensor, num_experts: int, dtype: torch.dtype = torch.bool) -> torch.Tensor:
+    """``[..., K]`` one-hot of an integer index by comparison with ``arange(K)``: no range check and no read of
+    the index on the host (``torch.bincount`` reads its maximum there on CUDA), so it fits a captured CUDA graph."""
+    return (expert.unsqueeze(-1) == torch.arange(num_experts, device=expert.device)).to(dtype)
+
+
+def expert_counts(expert: torch.Tensor, num_experts: int) -> torch.Tensor:
+    """Samples per expert ``[K]`` of a flat index tensor, without a host sync."""
+    return expert_one_hot(expert, num_experts).sum(0)
 
 
 def expert_rows(table: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
@@ -19,7 +30,6 @@ def expert_rows(table: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
 
     Each sum has one nonzero term, so the values equal the indexing exactly (for finite tables); the gradient of
     row k is the sum of the gradients of the samples routed to k, and exactly 0 for a row no sample uses."""
-    k = table.shape[0]
-    one_hot = (expert.unsqueeze(-1) == torch.arange(k, device=expert.device)).to(table.dtype)  # [..., K]
+    one_hot = expert_one_hot(expert, table.shape[0], table.dtype)  # [..., K]
     one_hot = one_hot.reshape(*one_hot.shape, *([1] * (table.dim() - 1)))  # [..., K, 1...]
     return (one_hot * table).sum(dim=expert.dim())

@@ -62,7 +62,7 @@ from rsl_rl.utils import resolve_class, resolve_nn_activation, unpad_trajectorie
 
 from .aux import HistoryNet, build_aux_net
 from .distribution import MoEGaussianDistribution
-from .expert_rows import expert_rows
+from .expert_rows import expert_counts, expert_one_hot, expert_rows
 
 __all__ = [
     "MoEActor", "MoECritic", "ExpertHead", "classifier_route", "make_mlp", "ROUTING_MODES", "VELOCITY_MODES",
@@ -145,12 +145,6 @@ def classifier_route(
         return expert
     confident = torch.softmax(logits.float(), dim=-1).amax(dim=-1) >= min_prob
     return torch.where(confident, expert, torch.full_like(expert, fallback))
-
-
-def expert_counts(expert: torch.Tensor, num_experts: int) -> torch.Tensor:
-    """Samples per expert ``[K]`` for a flat index tensor, by comparison with ``arange(K)``: ``torch.bincount``
-    reads the index maximum on the host on CUDA (a sync, and no CUDA-graph capture)."""
-    return (expert.unsqueeze(1) == torch.arange(num_experts, device=expert.device)).sum(0)
 
 
 def stacked_heads_dense(
@@ -309,10 +303,10 @@ class _MoEBase(nn.Module):
         if mode == "dense":
             if self._grouped:
                 return stacked_heads_dense(z, expert, *self._stacked_head_params())
-            onehot = F.one_hot(expert, self.num_experts)
+            onehot = expert_one_hot(expert, self.num_experts, z.dtype)
             out = None
             for k, head in enumerate(self.experts):
-                y = head(z) * onehot[:, k : k + 1].to(z.dtype)
+                y = head(z) * onehot[:, k : k + 1]
                 out = y if out is None else out + y
             return out  # type: ignore[return-value]
         grad = torch.is_grad_enabled()

@@ -213,19 +213,7 @@ class FaultLocoRunner(OnPolicyRunner):
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = infos
-        directory = os.path.dirname(os.path.abspath(path))
-        os.makedirs(directory, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp_" + os.path.basename(path) + ".", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(saved, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+        atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(
@@ -264,6 +252,23 @@ class FaultLocoRunner(OnPolicyRunner):
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
 
 
+def atomic_torch_save(obj: dict, path: str) -> None:
+    """``torch.save`` to a temp file in the same directory, then ``os.replace``: a crash leaves the old file."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_" + os.path.basename(path) + ".", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
 class PolicyOnlyCheckpointError(ValueError):
     """A checkpoint without critic or optimizer state was loaded where they are needed (to continue training)."""
 
@@ -278,4 +283,4 @@ def policy_only_checkpoint(src: str, dst: str) -> None:
     infos = dict(loaded.get("infos") or {})
     infos.pop("env_state", None)
     loaded["infos"] = {**infos, "policy_only": True}
-    torch.save(loaded, dst)
+    atomic_torch_save(loaded, dst)
