@@ -454,3 +454,17 @@ def test_scheduled_routing_held_over_rollout_steps(obs: TensorDict) -> None:
 def test_schedule_hold_steps_must_be_positive(obs: TensorDict) -> None:
     with pytest.raises(ValueError, match="schedule_hold_steps"):
         make_actor(obs, routing="scheduled", schedule_hold_steps=0)
+
+
+def test_aux_losses_normalize_the_history_once(obs: TensorDict) -> None:
+    """Estimator and classifier read one normalized history: one normalizer pass per mini-batch, same losses."""
+    torch.manual_seed(6)
+    actor = make_actor(obs, aux_obs_normalization=True)
+    actor.update_normalization(obs)
+    calls = []
+    handle = actor.aux_normalizer.register_forward_hook(lambda *_: calls.append(1))
+    losses = actor.aux_losses(obs)
+    handle.remove()
+    assert len(calls) == 1
+    assert torch.allclose(losses["vel_est"], actor.estimator.loss(actor.estimate_velocity(obs), obs["base_lin_vel"]))
+    assert torch.allclose(losses["fault_cls"], actor.classifier.loss(actor.fault_logits(obs), obs["fault_class"]))

@@ -540,11 +540,13 @@ class MoEActor(_MoEBase):
     def _est_input(self, obs: TensorDict) -> torch.Tensor:
         return self.aux_normalizer(obs[self.estimator_group])
 
-    def estimate_velocity(self, obs: TensorDict) -> torch.Tensor:
-        return self.estimator(self._est_input(obs))  # type: ignore[misc]
+    def estimate_velocity(self, obs: TensorDict, est_input: torch.Tensor | None = None) -> torch.Tensor:
+        """Base velocity from the estimator history (``est_input``: that history already normalized)."""
+        return self.estimator(self._est_input(obs) if est_input is None else est_input)  # type: ignore[misc]
 
-    def fault_logits(self, obs: TensorDict) -> torch.Tensor:
-        return self.classifier(self._est_input(obs))  # type: ignore[misc]
+    def fault_logits(self, obs: TensorDict, est_input: torch.Tensor | None = None) -> torch.Tensor:
+        """Fault-class logits from the estimator history (``est_input`` as in :meth:`estimate_velocity`)."""
+        return self.classifier(self._est_input(obs) if est_input is None else est_input)  # type: ignore[misc]
 
     def classifier_expert(self, obs: TensorDict) -> torch.Tensor:
         """Expert chosen by the classifier (:func:`classifier_route`)."""
@@ -709,10 +711,13 @@ class MoEActor(_MoEBase):
         """Supervised losses: ``vel_est`` (MSE to ``base_lin_vel``), ``fault_cls`` (CE to ``fault_class``)."""
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
         losses: dict[str, torch.Tensor] = {}
+        if self.estimator is None and self.classifier is None:
+            return losses
+        est_in = self._est_input(obs)  # normalized once for both networks (a pass over the history per mini-batch)
         if self.estimator is not None:
-            losses["vel_est"] = self.estimator.loss(self.estimate_velocity(obs), obs[self.vel_label_group])
+            losses["vel_est"] = self.estimator.loss(self.estimate_velocity(obs, est_in), obs[self.vel_label_group])
         if self.classifier is not None:
-            losses["fault_cls"] = self.classifier.loss(self.fault_logits(obs), obs[self.fault_class_group])
+            losses["fault_cls"] = self.classifier.loss(self.fault_logits(obs, est_in), obs[self.fault_class_group])
         return losses
 
     def routed_experts(self, obs: TensorDict) -> torch.Tensor:
@@ -741,11 +746,12 @@ class MoEActor(_MoEBase):
     def aux_metric_tensors(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         """The metrics of :meth:`aux_metrics` as 0-d device tensors (subclasses add theirs here)."""
         t: dict[str, torch.Tensor] = {}
+        est_in = self._est_input(obs) if self.estimator_dim else None
         if self.estimator is not None and self.vel_label_group in obs.keys():
-            err = self.estimate_velocity(obs) - obs[self.vel_label_group]
+            err = self.estimate_velocity(obs, est_in) - obs[self.vel_label_group]
             t["Aux/vel_rmse"] = err.pow(2).mean().sqrt()
         if self.classifier is not None and self.fault_class_group in obs.keys():
-            logits = self.fault_logits(obs)
+            logits = self.fault_logits(obs, est_in)
             pred = logits.argmax(-1).reshape(-1)
             t["Aux/fault_cls_acc"] = (pred == obs[self.fault_class_group].reshape(-1).long()).float().mean()
             if self.expert_group in obs.keys():
