@@ -60,6 +60,8 @@ step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)
 # sparse expert heads inside a capture: sort + torch._grouped_mm against the dense dispatch (issue 6)
 step probe_grouped_mm 90 python benchmarks/probe_grouped_mm.py --out "$OUT/probe_grouped_mm.json"
+# the std-table gather of the MoE's distribution: indexing against the one-hot sum (same call, same card)
+step probe_expert_rows 60 python benchmarks/probe_expert_rows.py --out "$OUT/probe_expert_rows.json"
 step profile_ppo 120 python benchmarks/profile_ppo.py --agent moe_large mlp_large --num-envs 16384 --steps 24 \
   --out "$OUT/profile_ppo.json"
 step profile_ppo_bf16 120 python benchmarks/profile_ppo.py --agent moe_large --num-envs 16384 --steps 24 \
