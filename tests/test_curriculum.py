@@ -1,5 +1,7 @@
 """Terrain curriculum (faultloco/envs/curriculum.py)."""
 
+import math
+
 import pytest
 import torch
 
@@ -128,3 +130,71 @@ def test_bad_config():
         make(level_caps={"three_legs": 3})
     with pytest.raises(ValueError, match="unknown key curriculum.caps"):
         make(caps={})
+
+
+def test_tracking_paths_follow_the_commanded_twist():
+    tc = make(n=2, mode="tracking")
+    tc.start_paths(torch.ones(2, dtype=torch.bool), torch.tensor([0.0, math.pi / 2]))
+    command = torch.tensor([[0.3, 0.0, 0.3], [0.2, 0.0, 0.0]])
+    for _ in range(500):  # 10 s at 50 Hz
+        tc.advance_paths(command, 0.02)
+    # a circle of radius v / w = 1 m turned by 3 rad: chord 2 r sin(1.5); straight ahead along +y: 2 m
+    assert tc.path_length[0].item() == pytest.approx(2 * math.sin(1.5), rel=1e-2)
+    assert tc.path_xy[1].tolist() == pytest.approx([0.0, 2.0], abs=1e-4)
+    tc.start_paths(torch.tensor([True, False]), torch.zeros(2))
+    assert tc.path_length[0] == 0.0 and tc.path_length[1] > 1.9
+
+
+def test_tracking_promotes_good_trackers_and_demotes_short_or_fallen_episodes():
+    tc = make(n=5, mode="tracking")
+    tc.levels.copy_(torch.full((5,), 3))
+    tc.path_xy.copy_(torch.tensor([[2.0, 0.0], [2.0, 0.0], [2.0, 0.0], [0.5, 0.0], [2.0, 0.0]]))
+    distance = torch.tensor([1.9, 1.2, 0.8, 0.5, 1.9])  # promote at >= 1.6 m, demote below 1.0 m
+    time_out = torch.tensor([True, True, True, True, False])
+    out = tc.update(torch.ones(5, dtype=torch.bool), distance, torch.zeros(5), 20.0, zeros(5), time_out=time_out)
+    # tracked; in between; too short; path under min_path_for_promotion (kept); terminated (a fall)
+    assert out.tolist() == [4, 3, 2, 3, 2]
+
+
+def test_tracking_needs_time_outs_and_other_modes_ignore_paths():
+    tc = make(n=2, mode="tracking")
+    with pytest.raises(ValueError, match="time_out"):
+        tc.update(torch.ones(2, dtype=torch.bool), torch.zeros(2), torch.zeros(2), 20.0, zeros(2))
+    game = make(n=2, mode="game")
+    game.advance_paths(torch.ones(2, 3), 0.02)
+    assert game.path_length.abs().sum() == 0.0
+
+
+def test_perfect_tracker_is_never_demoted_by_tracking_but_often_by_game():
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "results" / "scripts" / "curriculum_tracker.py"
+    spec = importlib.util.spec_from_file_location("curriculum_tracker", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    report = module.main(["--episodes", "2000"])
+    assert report["tracking"]["demoted"] == 0.0 and report["tracking"]["promoted"] > 0.5
+    assert report["game"]["demoted"] > 0.3  # go2_rough's commands curve the path: the tile rule misjudges it
+
+
+def test_env_integrates_the_commanded_path_in_tracking_mode(rough_env):
+    env, tc = rough_env, rough_env.curriculum
+    saved = tc.cfg["mode"]
+    tc.cfg["mode"] = "tracking"  # advance_paths reads the mode at every step (eager on CPU)
+    try:
+        env.reset()
+        assert tc.path_length.abs().max() == 0.0
+        xy, yaw = torch.zeros(env.num_envs, 2), tc.path_yaw.clone()
+        for _ in range(5):
+            c = env.commands.command.clone()
+            xy += torch.stack((torch.cos(yaw) * c[:, 0] - torch.sin(yaw) * c[:, 1],
+                               torch.sin(yaw) * c[:, 0] + torch.cos(yaw) * c[:, 1]), dim=-1) * env.step_dt
+            yaw += c[:, 2] * env.step_dt
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+        kept = env.episode_length == 5  # envs that did not reset in between
+        assert kept.any()
+        torch.testing.assert_close(tc.path_xy[kept], xy[kept], atol=1e-5, rtol=1e-4)
+    finally:
+        tc.cfg["mode"] = saved
+        env.reset()

@@ -5,6 +5,14 @@ Modes:
   robot walked more than ``promote_fraction_of_tile`` of a tile from its spawn origin, demote if it
   walked less than ``demote_fraction_of_command`` x |cmd| x episode time. Envs pushed above their cap
   are re-drawn uniformly in [0, cap] (``beyond_top: redraw``) or kept at the cap (``stay``).
+- ``tracking``: the game rule measured against the commanded path instead of a tile and |cmd| x time. Without a
+  heading command a yaw-rate command curves the path, so a perfect tracker of go2_rough's commands ends its
+  episode 2.1 m from its spawn (median) and the ``game`` rule demotes it 45 % of the time and promotes it 4 %
+  (docs/results.md, eighth session): the levels sink to 0. Here the env integrates the commanded twist from the
+  spawn heading (:meth:`start_paths`, :meth:`advance_paths`); an episode that timed out is promoted if the robot
+  got ``promote_fraction_of_path`` of the commanded displacement away from its spawn and that displacement is
+  at least ``min_path_for_promotion``; it is demoted if it got less than ``demote_fraction_of_path`` of it, or if
+  the episode was terminated (a fall).
 - ``random_capped`` (reference.md §1 "Terrain"): every reset re-draws the level uniformly in [0, cap].
 - ``fixed``: levels never change after ``reset_levels``.
 
@@ -22,13 +30,16 @@ import torch
 
 from faultloco.envs.faults import EXPERT_NAMES, canonical_name
 
-MODES = ("game", "random_capped", "fixed")
+MODES = ("game", "tracking", "random_capped", "fixed")
 
 _DEFAULTS = {
     "mode": "game",
     "max_init_level": 5,
     "promote_fraction_of_tile": 0.5,
     "demote_fraction_of_command": 0.5,
+    "promote_fraction_of_path": 0.8,  # tracking mode
+    "demote_fraction_of_path": 0.5,
+    "min_path_for_promotion": 1.0,  # m
     "beyond_top": "redraw",
     "level_caps": {"healthy": 9, "front_leg": 4, "rear_leg": 4, "rear_pair": 1, "front_pair": 1},
     "pattern_caps": {},
@@ -74,6 +85,8 @@ class TerrainCurriculum:
         top = num_rows - 1 if self.cfg["max_init_level"] is None else min(int(self.cfg["max_init_level"]), num_rows - 1)
         self.max_init_level = top
         self.levels = self._uniform_upto(torch.full((num_envs,), top, dtype=torch.long, device=self.device))
+        self.path_xy = torch.zeros(num_envs, 2, device=self.device)  # commanded displacement (tracking mode), m
+        self.path_yaw = torch.zeros(num_envs, device=self.device)  # commanded heading along it, rad
 
     def _expert_cap_table(self) -> torch.Tensor:
         """Cap per expert index, clamped to the top row; experts not listed get the top row."""
@@ -112,6 +125,27 @@ class TerrainCurriculum:
         self.levels.copy_(torch.where(mask.to(self.device), self._uniform_upto(cap), self.levels))
         return self.levels
 
+    # -- the commanded path (tracking mode) ---------------------------------------------------------------
+    def start_paths(self, mask: torch.Tensor, yaw: torch.Tensor) -> None:
+        """Start the masked envs' commanded paths at their spawn heading ``yaw`` [N] (rad)."""
+        self.path_xy.masked_fill_(mask.unsqueeze(-1), 0.0)
+        self.path_yaw.copy_(torch.where(mask, yaw, self.path_yaw))
+
+    def advance_paths(self, command: torch.Tensor, dt: float) -> None:
+        """Integrate one step of the base-frame command ``[vx, vy, wz]`` [N, 3] along the commanded heading (only
+        in tracking mode: the other modes never read the path)."""
+        if self.cfg["mode"] != "tracking":
+            return
+        c, s = torch.cos(self.path_yaw), torch.sin(self.path_yaw)
+        vx, vy = command[:, 0], command[:, 1]
+        self.path_xy += torch.stack((c * vx - s * vy, s * vx + c * vy), dim=-1) * dt
+        self.path_yaw += command[:, 2] * dt
+
+    @property
+    def path_length(self) -> torch.Tensor:
+        """|commanded displacement| [N] since the envs' last reset (m)."""
+        return torch.linalg.norm(self.path_xy, dim=-1)
+
     def update(
         self,
         mask: torch.Tensor,
@@ -120,11 +154,13 @@ class TerrainCurriculum:
         episode_time_s: float | torch.Tensor,
         expert: torch.Tensor,
         fault_class: torch.Tensor | None = None,
+        time_out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """New levels for the masked (resetting) envs; returns ``levels``.
 
         distance [N]: m walked from the spawn origin (xy); command_speed [N]: |cmd| (m/s);
-        episode_time_s: episode duration (s, scalar or [N]); expert/fault_class [N]: of the next episode.
+        episode_time_s: episode duration (s, scalar or [N]); expert/fault_class [N]: of the next episode;
+        time_out [N] bool: the episode ended by time-out, not termination (needed by the tracking mode).
         """
         cap = self.caps(expert, fault_class)
         mode = self.cfg["mode"]
@@ -132,6 +168,10 @@ class TerrainCurriculum:
             new = self._uniform_upto(cap)
         elif mode == "game":
             new = self._game_step(distance, command_speed, episode_time_s, cap)
+        elif mode == "tracking":
+            if time_out is None:
+                raise ValueError("curriculum.mode 'tracking' needs the episodes' time_out flags in update()")
+            new = self._tracking_step(distance, time_out.to(self.device), cap)
         else:
             new = torch.minimum(self.levels, cap)
         self.levels.copy_(torch.where(mask.to(self.device), new, self.levels))
@@ -148,7 +188,18 @@ class TerrainCurriculum:
         up = distance > self.promote_distance
         required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_time_s
         down = (distance < required) & ~up
-        level = (self.levels + up.long() - down.long()).clamp(min=0)
+        return self._capped(self.levels + up.long() - down.long(), cap)
+
+    def _tracking_step(self, distance: torch.Tensor, time_out: torch.Tensor, cap: torch.Tensor) -> torch.Tensor:
+        """Promote / demote against the commanded path (module docstring); levels above the cap as in game."""
+        path = self.path_length
+        up = time_out & (path >= float(self.cfg["min_path_for_promotion"]))
+        up &= distance >= float(self.cfg["promote_fraction_of_path"]) * path
+        down = (~time_out | (distance < float(self.cfg["demote_fraction_of_path"]) * path)) & ~up
+        return self._capped(self.levels + up.long() - down.long(), cap)
+
+    def _capped(self, level: torch.Tensor, cap: torch.Tensor) -> torch.Tensor:
+        level = level.clamp(min=0)
         beyond = level > cap
         if self.cfg["beyond_top"] == "redraw":
             return torch.where(beyond, self._uniform_upto(cap), level)

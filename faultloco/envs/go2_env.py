@@ -266,6 +266,7 @@ class FaultLocoEnv(VecEnv):
         self.episode_length += 1
         self._update_state(advance_timers=True, height_scan=False)
         self.faults.step(self.episode_length, self.state.joint_pos)  # onsets reach the actuator in _reset_envs
+        self.curriculum.advance_paths(self.commands.command, self.step_dt)  # the command this step followed
         self.commands.update(self.episode_length)
 
         terminated, term_log = self.terminations.compute(self.state)
@@ -275,7 +276,7 @@ class FaultLocoEnv(VecEnv):
         rewards = self.rewards.compute(self.state)
         rewards = torch.where(untrusted, torch.zeros_like(rewards), rewards)
 
-        self._reset_envs(dones, term_log)
+        self._reset_envs(dones, term_log, time_out=time_outs & ~terminated)
         if self._reset_overflow:
             self.sim.clear_overflow(overflowed)
         self.nonfinite_count += nonfinite.sum()
@@ -456,8 +457,12 @@ class FaultLocoEnv(VecEnv):
         self._update_state(advance_timers=False)
         self._obs = self.observations.compute(self.state)
 
-    def _reset_envs(self, mask: torch.Tensor, term_log: dict | None, first: bool = False) -> None:
-        """Reset the masked envs in place (no host sync; unmasked envs are untouched)."""
+    def _reset_envs(
+        self, mask: torch.Tensor, term_log: dict | None, first: bool = False, time_out: torch.Tensor | None = None
+    ) -> None:
+        """Reset the masked envs in place (no host sync; unmasked envs are untouched). ``time_out``: which ending
+        episodes timed out rather than terminated (the tracking curriculum reads it); None, for a reset asked
+        from outside (``reset``), counts as a time-out, since nothing failed."""
         log = self.extras["log"]
         if term_log is not None:
             log.update(self.rewards.reset(mask))
@@ -468,7 +473,8 @@ class FaultLocoEnv(VecEnv):
             speed = torch.linalg.norm(self.commands.command[:, :2], dim=-1)
             episode_time = self.episode_length.float() * self.step_dt
             self.faults.reset(mask)
-            self.curriculum.update(mask, distance, speed, episode_time, self.faults.episode_expert, self.faults.pattern)
+            self.curriculum.update(mask, distance, speed, episode_time, self.faults.episode_expert, self.faults.pattern,
+                                   time_out=torch.ones_like(mask) if time_out is None else time_out)
         log["Curriculum/terrain_level"] = self.curriculum.mean_level
         origin = self.terrain.tile_origins_t[self.curriculum.levels, self.curriculum.cols]
         offset = torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1
@@ -481,6 +487,7 @@ class FaultLocoEnv(VecEnv):
         qpos[:, 3:7] = _quat_from_yaw(yaw)
         self.sim.reset_worlds(mask, qpos, torch.zeros_like(self.sim.qvel))
         self.spawn_xy.copy_(torch.where(mask.unsqueeze(-1), xy, self.spawn_xy))
+        self.curriculum.start_paths(mask, yaw)
 
         m = mask.unsqueeze(-1)
         for buf in (self.actions, self.prev_actions, self.prev_prev_actions, self.prev_joint_vel):
