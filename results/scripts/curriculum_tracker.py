@@ -1,11 +1,16 @@
 """How a terrain curriculum treats a perfect command tracker: the fraction of its episodes promoted and demoted.
 
     python results/scripts/curriculum_tracker.py [--episodes 20000] [--task go2_rough] [--out tracker.json]
+    python results/scripts/curriculum_tracker.py --run RUN [--num-envs 64] [--device cpu]   # a trained policy
 
 The robot is replaced by the commands it is given: go2_rough's CommandManager draws them (resamples, stand
 phase, standing envs) and the base follows the commanded twist exactly from a random spawn heading for a whole
 episode, ending by time-out. Each curriculum mode's own update rule (faultloco.envs.curriculum) then decides.
 A curriculum that demotes a perfect tracker sinks its levels whatever the policy learns.
+
+With ``--run`` a trained policy walks instead, in its own training task (faults and randomization as trained;
+the run's curriculum mode switched to ``tracking`` so the commanded path is integrated), until every env has
+ended one episode; at each env's first reset both rules judge the same episode.
 """
 
 from __future__ import annotations
@@ -27,8 +32,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--episodes", type=int, default=20000)
     ap.add_argument("--task", default="go2_rough")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--run", help="a run directory: judge its policy's episodes instead of a perfect tracker")
+    ap.add_argument("--num-envs", type=int, default=64, help="with --run")
+    ap.add_argument("--device", default="cpu", help="with --run")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
+    if args.run:
+        report = judge_policy(args.run, args.num_envs, args.device, args.seed)
+        print(json.dumps(report, indent=1))
+        if args.out:
+            args.out.write_text(json.dumps(report, indent=2) + "\n")
+        return report
     task = load_named("task", args.task)
     env_cfg, terrain = task["env"], task["terrain"]
     n, dt = args.episodes, float(task["sim"]["physics_dt"]) * int(task["sim"]["decimation"])
@@ -62,6 +76,56 @@ def main(argv: list[str] | None = None) -> dict:
     print(json.dumps(report, indent=1))
     if args.out:
         args.out.write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def judge_policy(run_dir: str, num_envs: int, device: str, seed: int) -> dict:
+    """Both rules on each env's first episode of a trained policy (module docstring)."""
+    from faultloco.cli.common import build_env, find_checkpoint, load_policy_checkpoint, load_run, resolve_task_cfg
+    from faultloco.runners import FaultLocoRunner
+
+    run = load_run(run_dir)
+    torch.manual_seed(seed)
+    env = build_env(resolve_task_cfg(run.task_cfg, ["curriculum.mode=tracking", f"env.seed={seed}"]), num_envs, device)
+    runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=device)
+    ckpt = find_checkpoint(run.path, None)
+    load_policy_checkpoint(runner, ckpt, critic=False, optimizer=False, env_state=False)
+    policy = runner.get_inference_policy(device)
+    tc = env.curriculum
+    game = TerrainCurriculum(run.task_cfg["curriculum"] | {"mode": "game"}, num_envs, tc.num_rows, tc.num_cols,
+                             device, torch.Generator(device=device).manual_seed(seed),
+                             float(run.task_cfg["terrain"]["tile_size"]))  # fmt: skip
+    verdicts = {"game": torch.zeros(num_envs, dtype=torch.long, device=device)}
+    verdicts["tracking"] = torch.zeros_like(verdicts["game"])
+    judged = torch.zeros(num_envs, dtype=torch.bool, device=device)
+    fell = torch.zeros_like(judged)
+    update = tc.update
+
+    def judging_update(mask, distance, speed, episode_time, expert, fault_class=None, time_out=None):
+        first = mask & ~judged
+        before = tc.levels.clone()
+        game.levels.copy_(before)
+        after_game = game._game_step(distance, speed, episode_time, torch.full_like(before, tc.num_rows))
+        out = update(mask, distance, speed, episode_time, expert, fault_class, time_out=time_out)
+        after_tracking = tc._tracking_step(distance, time_out, torch.full_like(before, tc.num_rows))
+        for name, after in (("game", after_game), ("tracking", after_tracking)):
+            verdicts[name] = torch.where(first, (after > before).long() - (after < before).long(), verdicts[name])
+        fell.logical_or_(first & ~time_out)
+        judged.logical_or_(mask)
+        return out
+
+    tc.update = judging_update
+    obs = env.get_observations()
+    steps = 0
+    with torch.inference_mode():
+        while not bool(judged.all()) and steps < 2 * env.max_episode_length:
+            obs, _, _, _ = env.step(policy(obs))
+            steps += 1
+    env.close()
+    report: dict = {"run": str(run.path), "checkpoint": ckpt.name, "envs": num_envs, "steps": steps,
+                    "fell": fell.float().mean().item()}  # fmt: skip
+    for name, v in verdicts.items():
+        report[name] = {"promoted": (v > 0).float().mean().item(), "demoted": (v < 0).float().mean().item()}
     return report
 
 
