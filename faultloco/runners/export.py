@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 import time
 
@@ -47,7 +48,9 @@ def export_policy_onnx(policy: nn.Module, path: str, verbose: bool = False, chec
     equals PyTorch within 1e-5 on inputs that select every expert.
     """
     os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-    onnx_model = policy.as_onnx(verbose=verbose)
+    # rsl-rl 5.5.2 dropped the ``verbose`` argument of its models' as_onnx (5.5.0/5.5.1 take it; ours always do)
+    takes_verbose = "verbose" in inspect.signature(policy.as_onnx).parameters
+    onnx_model = policy.as_onnx(verbose=verbose) if takes_verbose else policy.as_onnx()
     onnx_model.to("cpu").eval()
     with torch.no_grad():
         torch.onnx.export(
