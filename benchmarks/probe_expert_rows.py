@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import torch
 
+from faultloco.modules.bench import time_cuda_step
 from faultloco.modules.expert_rows import expert_rows
 
 
@@ -57,27 +57,7 @@ def time_impl(fn, batch: int, k: int, width: int, iters: int, graph: bool) -> di
         table.grad = None
         fn(table, expert).backward(g_out)
 
-    stream = torch.cuda.Stream()
-    stream.wait_stream(torch.cuda.current_stream())
-    with torch.cuda.stream(stream):
-        for _ in range(3):  # warm-up, also before a capture
-            step()
-    torch.cuda.current_stream().wait_stream(stream)
-    run = step
-    if graph:
-        cuda_graph = torch.cuda.CUDAGraph()
-        try:
-            with torch.cuda.graph(cuda_graph):
-                step()
-        except Exception as e:
-            return {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"}
-        run = cuda_graph.replay
-    torch.cuda.synchronize()
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        run()
-    torch.cuda.synchronize()
-    return {"ms": 1e3 * (time.perf_counter() - t0) / iters}
+    return time_cuda_step(step, iters, graph)
 
 
 def main(argv: list[str] | None = None) -> dict:

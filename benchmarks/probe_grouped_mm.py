@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import torch
 
+from faultloco.modules.bench import time_cuda_step
 from faultloco.modules.moe import stacked_heads_dense, stacked_heads_grouped_mm
 
 ELU = torch.nn.ELU()
@@ -86,27 +86,7 @@ def time_impl(fn, batch: int, k: int, d_in: int, hidden: int, d_out: int, dtype:
     p = make_heads(k, d_in, hidden, d_out, dtype, device)
     z, expert = inputs(batch, k, d_in, dtype, device)
     g_out = torch.randn(batch, d_out, device=device, dtype=dtype)
-    stream = torch.cuda.Stream()
-    stream.wait_stream(torch.cuda.current_stream())
-    with torch.cuda.stream(stream):
-        for _ in range(3):  # warm-up (also before capture, as torch.cuda.graphs asks)
-            fwd_bwd(fn, z, expert, p, g_out)
-    torch.cuda.current_stream().wait_stream(stream)
-    step = lambda: fwd_bwd(fn, z, expert, p, g_out)  # noqa: E731
-    if graph:
-        cuda_graph = torch.cuda.CUDAGraph()
-        try:
-            with torch.cuda.graph(cuda_graph):
-                step()
-        except Exception as e:  # a host sync or an unsupported kernel inside the capture
-            return {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"}
-        step = cuda_graph.replay
-    torch.cuda.synchronize()
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        step()
-    torch.cuda.synchronize()
-    return {"ms": 1e3 * (time.perf_counter() - t0) / iters}
+    return time_cuda_step(lambda: fwd_bwd(fn, z, expert, p, g_out), iters, graph)
 
 
 def main(argv: list[str] | None = None) -> dict:

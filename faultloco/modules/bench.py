@@ -24,7 +24,7 @@ from tensordict import TensorDict
 
 from rsl_rl.utils import resolve_callable
 
-__all__ = ["benchmark_ppo_update", "filled_ppo", "load_agent_cfg", "synthetic_obs"]
+__all__ = ["benchmark_ppo_update", "filled_ppo", "load_agent_cfg", "synthetic_obs", "time_cuda_step"]
 
 
 def load_agent_cfg(name: str) -> dict:
@@ -174,3 +174,30 @@ def benchmark_ppo_update(agent_cfg: dict, repeats: int = 3, warmup: int = 1, **s
         "device": str(device),
         "loss": {k: float(v) for k, v in loss.items()},
     }
+
+
+def time_cuda_step(step, iters: int, graph: bool, warmup: int = 3) -> dict:
+    """Mean ms of ``step()`` on the current CUDA device: ``warmup`` calls on a side stream (as
+    ``torch.cuda.graphs`` asks before a capture), then, with ``graph``, one capture replayed ``iters`` times.
+    A capture that fails (a host sync, an unsupported kernel) gives ``{"error": ...}`` instead."""
+    stream = torch.cuda.Stream()
+    stream.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(stream):
+        for _ in range(warmup):
+            step()
+    torch.cuda.current_stream().wait_stream(stream)
+    run = step
+    if graph:
+        cuda_graph = torch.cuda.CUDAGraph()
+        try:
+            with torch.cuda.graph(cuda_graph):
+                step()
+        except Exception as e:  # a host sync or an unsupported kernel inside the capture
+            return {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"}
+        run = cuda_graph.replay
+    torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        run()
+    torch.cuda.synchronize()
+    return {"ms": 1e3 * (time.perf_counter() - t0) / iters}
