@@ -1,6 +1,6 @@
 """Count the torch ops of one env step, per phase: a planning tool for kernel-count cuts (runs on CPU).
 
-    python benchmarks/op_count.py --task go2_rough --num-envs 16 [--top 15]
+    python benchmarks/op_count.py --task go2_rough --num-envs 16 [--top 15] [curriculum.mode=tracking ...]
 
 On the GPU every ATen op that is not a view becomes at least one kernel node of the captured step, and at a few
 thousand envs a node costs about 2-3 µs however little it does (docs/benchmarks.md), so the count predicts the
@@ -21,6 +21,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from faultloco.cli.common import write_json
+from faultloco.config import parse_override
 from faultloco.envs import make_env
 
 
@@ -85,8 +86,10 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3, help="steps counted (after 2 uncounted ones); mean per step")
     p.add_argument("--top", type=int, default=0)
     p.add_argument("--out", default=None)
+    p.add_argument("overrides", nargs="*", help="task overrides, key.sub=value (YAML values)")
     args = p.parse_args()
-    env = make_env(args.task, args.num_envs, "cpu")
+    overrides = {".".join(key): value for key, value in map(parse_override, args.overrides)}
+    env = make_env(args.task, args.num_envs, "cpu", **overrides)
     gen = torch.Generator().manual_seed(0)
     actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, generator=gen)  # noqa: E731
     for _ in range(2):
@@ -98,7 +101,8 @@ def main() -> None:
         for a in batch:
             env.step(a)
     per_step = {k: v / args.steps for k, v in counter.kernels.most_common()}
-    result = {"task": args.task, "num_envs": args.num_envs, "kernel_ops_per_step": sum(per_step.values()),
+    result = {"task": args.task, "num_envs": args.num_envs, "overrides": args.overrides,
+              "kernel_ops_per_step": sum(per_step.values()),
               "view_ops_per_step": sum(counter.views.values()) / args.steps, "kernel_ops_by_phase": per_step}
     print(json.dumps(result, indent=1))
     for phase in per_step if args.top else []:
