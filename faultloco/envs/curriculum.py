@@ -166,39 +166,43 @@ class TerrainCurriculum:
         mode = self.cfg["mode"]
         if mode == "random_capped":
             new = self._uniform_upto(cap)
-        elif mode == "game":
-            new = self._game_step(distance, command_speed, episode_time_s, cap)
-        elif mode == "tracking":
-            if time_out is None:
-                raise ValueError("curriculum.mode 'tracking' needs the episodes' time_out flags in update()")
-            new = self._tracking_step(distance, time_out.to(self.device), cap)
+        elif mode in ("game", "tracking"):
+            new = self._capped(self.levels + self.verdicts(distance, command_speed, episode_time_s, time_out), cap)
         else:
             new = torch.minimum(self.levels, cap)
         self.levels.copy_(torch.where(mask.to(self.device), new, self.levels))
         return self.levels
 
-    def _game_step(
+    def verdicts(
         self,
         distance: torch.Tensor,
         command_speed: torch.Tensor,
         episode_time_s: float | torch.Tensor,
-        cap: torch.Tensor,
+        time_out: torch.Tensor | None = None,
+        mode: str | None = None,
     ) -> torch.Tensor:
-        """Promote / demote by walked distance; handle levels above the cap."""
-        up = distance > self.promote_distance
-        required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_time_s
-        down = (distance < required) & ~up
-        return self._capped(self.levels + up.long() - down.long(), cap)
-
-    def _tracking_step(self, distance: torch.Tensor, time_out: torch.Tensor, cap: torch.Tensor) -> torch.Tensor:
-        """Promote / demote against the commanded path (module docstring); levels above the cap as in game."""
-        path = self.path_length
-        up = time_out & (path >= float(self.cfg["min_path_for_promotion"]))
-        up &= distance >= float(self.cfg["promote_fraction_of_path"]) * path
-        down = (~time_out | (distance < float(self.cfg["demote_fraction_of_path"]) * path)) & ~up
-        return self._capped(self.levels + up.long() - down.long(), cap)
+        """+1 (promote), -1 (demote) or 0 per env for the ending episodes, by the rule of ``mode`` (``game`` or
+        ``tracking``; default: this curriculum's), before caps; arguments as in :meth:`update`. Changes nothing,
+        so one episode can be judged by both rules (results/scripts/curriculum_tracker.py)."""
+        mode = mode or self.cfg["mode"]
+        if mode == "game":
+            up = distance > self.promote_distance
+            required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_time_s
+            down = distance < required
+        elif mode == "tracking":  # against the commanded path (module docstring)
+            if time_out is None:
+                raise ValueError("curriculum.mode 'tracking' needs the episodes' time_out flags in update()")
+            time_out = time_out.to(self.device)
+            path = self.path_length
+            up = time_out & (path >= float(self.cfg["min_path_for_promotion"]))
+            up &= distance >= float(self.cfg["promote_fraction_of_path"]) * path
+            down = ~time_out | (distance < float(self.cfg["demote_fraction_of_path"]) * path)
+        else:
+            raise ValueError(f"curriculum mode {mode!r} has no promote/demote rule; rules: game, tracking")
+        return up.long() - (down & ~up).long()
 
     def _capped(self, level: torch.Tensor, cap: torch.Tensor) -> torch.Tensor:
+        """Levels of at least 0; those above the cap re-drawn in [0, cap] (``beyond_top: redraw``) or kept at it."""
         level = level.clamp(min=0)
         beyond = level > cap
         if self.cfg["beyond_top"] == "redraw":

@@ -26,6 +26,8 @@ from faultloco.config import load_named
 from faultloco.envs.commands import CommandManager
 from faultloco.envs.curriculum import TerrainCurriculum
 
+RULES = ("game", "tracking")
+
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,27 +54,23 @@ def main(argv: list[str] | None = None) -> dict:
     everyone = torch.ones(n, dtype=torch.bool)
     commands.reset(everyone)
     yaw = torch.rand(n, generator=g) * 2 * math.pi
-    curricula = {mode: TerrainCurriculum(task["curriculum"] | {"mode": mode}, n, terrain["num_rows"], terrain["num_cols"],
-                                         "cpu", torch.Generator().manual_seed(args.seed), float(terrain["tile_size"]))
-                 for mode in ("game", "tracking")}  # fmt: skip
-    truth = curricula["tracking"]  # its path integration is the perfect tracker's trajectory
-    truth.start_paths(everyone, yaw)
+    # the tracking curriculum's own path integration is the perfect tracker's trajectory
+    tc = TerrainCurriculum(task["curriculum"] | {"mode": "tracking"}, n, terrain["num_rows"], terrain["num_cols"],
+                           "cpu", torch.Generator().manual_seed(args.seed), float(terrain["tile_size"]))  # fmt: skip
+    tc.start_paths(everyone, yaw)
     length = torch.zeros(n, dtype=torch.long)
     for _ in range(steps):
-        truth.advance_paths(commands.command, dt)
+        tc.advance_paths(commands.command, dt)
         length += 1
         commands.update(length)
-    distance = truth.path_length.clone()
+    distance = tc.path_length
     speed = torch.linalg.norm(commands.command[:, :2], dim=-1)
     report: dict = {"task": args.task, "episodes": n, "episode_s": steps * dt,
                     "displacement_m": {"median": distance.median().item(), "p90": distance.quantile(0.9).item(),
                                        "max": distance.max().item()}}  # fmt: skip
-    for mode, tc in curricula.items():
-        tc.levels.fill_(3)
-        tc.path_xy.copy_(truth.path_xy)
-        new = tc.update(everyone, distance, speed, steps * dt, torch.zeros(n, dtype=torch.long),
-                        time_out=torch.ones(n, dtype=torch.bool))  # fmt: skip
-        report[mode] = {"promoted": (new > 3).float().mean().item(), "demoted": (new < 3).float().mean().item()}
+    for mode in RULES:
+        v = tc.verdicts(distance, speed, steps * dt, time_out=everyone, mode=mode)
+        report[mode] = {"promoted": (v > 0).float().mean().item(), "demoted": (v < 0).float().mean().item()}
     print(json.dumps(report, indent=1))
     if args.out:
         args.out.write_text(json.dumps(report, indent=2) + "\n")
@@ -92,27 +90,20 @@ def judge_policy(run_dir: str, num_envs: int, device: str, seed: int) -> dict:
     load_policy_checkpoint(runner, ckpt, critic=False, optimizer=False, env_state=False)
     policy = runner.get_inference_policy(device)
     tc = env.curriculum
-    game = TerrainCurriculum(run.task_cfg["curriculum"] | {"mode": "game"}, num_envs, tc.num_rows, tc.num_cols,
-                             device, torch.Generator(device=device).manual_seed(seed),
-                             float(run.task_cfg["terrain"]["tile_size"]))  # fmt: skip
-    verdicts = {"game": torch.zeros(num_envs, dtype=torch.long, device=device)}
-    verdicts["tracking"] = torch.zeros_like(verdicts["game"])
+    verdicts = {mode: torch.zeros(num_envs, dtype=torch.long, device=device) for mode in RULES}
     judged = torch.zeros(num_envs, dtype=torch.bool, device=device)
     fell = torch.zeros_like(judged)
     update = tc.update
 
     def judging_update(mask, distance, speed, episode_time, expert, fault_class=None, time_out=None):
+        """Record both rules' verdicts of each env's first episode, then update as usual."""
         first = mask & ~judged
-        before = tc.levels.clone()
-        game.levels.copy_(before)
-        after_game = game._game_step(distance, speed, episode_time, torch.full_like(before, tc.num_rows))
-        out = update(mask, distance, speed, episode_time, expert, fault_class, time_out=time_out)
-        after_tracking = tc._tracking_step(distance, time_out, torch.full_like(before, tc.num_rows))
-        for name, after in (("game", after_game), ("tracking", after_tracking)):
-            verdicts[name] = torch.where(first, (after > before).long() - (after < before).long(), verdicts[name])
+        for mode in RULES:
+            v = tc.verdicts(distance, speed, episode_time, time_out, mode=mode)
+            verdicts[mode] = torch.where(first, v, verdicts[mode])
         fell.logical_or_(first & ~time_out)
         judged.logical_or_(mask)
-        return out
+        return update(mask, distance, speed, episode_time, expert, fault_class, time_out=time_out)
 
     tc.update = judging_update
     obs = env.get_observations()
