@@ -55,6 +55,12 @@ step ppo_fp32 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
   --num-envs 16384 --steps 24 --out "$OUT/ppo_fp32.json" algorithm.cuda_graph_update=true algorithm.matmul_precision=highest
 step ppo_bf16 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true
+# the aux losses (velocity estimator, fault classifier) on an eighth of each mini-batch; compare with ppo_graph
+step ppo_graph_auxfrac 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
+  --steps 24 --out "$OUT/ppo_graph_auxfrac.json" algorithm.cuda_graph_update=true algorithm.aux_batch_fraction=0.125
+step ppo_bf16_auxfrac 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
+  --steps 24 --out "$OUT/ppo_bf16_auxfrac.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true \
+  algorithm.aux_batch_fraction=0.125
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)

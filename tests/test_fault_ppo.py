@@ -212,3 +212,26 @@ def test_matmul_precision_is_set_and_checked() -> None:
             build_and_update(cfg, do_update=False)
     finally:
         torch.set_float32_matmul_precision(before)
+
+
+def test_aux_batch_fraction_feeds_the_aux_losses_a_leading_share_of_each_mini_batch() -> None:
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"]["aux_batch_fraction"] = 0.25
+    alg, _ = build_and_update(cfg, do_update=False)  # rollout of 16 envs x 8 steps: mini-batches of 64
+    seen: list[int] = []
+    inner = alg.actor.aux_losses
+
+    def spy(obs, masks=None):  # noqa: ANN001, ANN202
+        seen.append(obs.batch_size[0])
+        return inner(obs, masks=masks)
+
+    alg.actor.aux_losses = spy
+    before = [p.detach().clone() for p in alg.actor.estimator.parameters()]
+    loss = alg.update()
+    assert seen == [16] * 4  # 2 epochs x 2 mini-batches, a quarter of 64 each
+    assert math.isfinite(loss["vel_est"]) and math.isfinite(loss["fault_cls"])
+    assert any(not torch.equal(a, b) for a, b in zip(before, alg.actor.estimator.parameters()))
+    for bad in (0.0, 1.5):
+        cfg["algorithm"]["aux_batch_fraction"] = bad
+        with pytest.raises(ValueError, match="aux_batch_fraction"):
+            build_and_update(cfg, do_update=False)

@@ -24,6 +24,7 @@ algorithm:
   desired_kl: 0.01
   normalize_advantage_per_mini_batch: false
   aux_loss_coefs: {vel_est: 1.0, fault_cls: 1.0}
+  aux_batch_fraction: 1.0    # share of each mini-batch the aux losses see (< 1: faster update; docs/benchmarks.md)
   log_aux_metrics: true
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)

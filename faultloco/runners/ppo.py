@@ -54,6 +54,7 @@ class FaultPPO(PPO):
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
         matmul_precision: str | None = None,
+        aux_batch_fraction: float = 1.0,
         **ppo_kwargs,
     ) -> None:
         """Args:
@@ -66,8 +67,15 @@ class FaultPPO(PPO):
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
             process's setting as it is (an embedding project's own choice).
+        aux_batch_fraction: share of each mini-batch the aux losses see, in (0, 1]. The mini-batches are
+            random permutations of the rollout, so their leading samples are a uniform subsample: a view, no
+            gather. The aux networks get no gradient from PPO (the actor sees their outputs detached), so this
+            only trades their gradient noise for update time; the authors trained theirs on batches of 512
+            (reference.md §7.3). 1.0: every sample, as before.
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
+        if not 0.0 < float(aux_batch_fraction) <= 1.0:
+            raise ValueError(f"algorithm.aux_batch_fraction must be in (0, 1], got {aux_batch_fraction!r}")
         if matmul_precision is not None:
             if matmul_precision not in MATMUL_PRECISIONS:
                 raise ValueError(
@@ -81,6 +89,7 @@ class FaultPPO(PPO):
         self._graph, self._graph_warmup = None, 3
         self.aux_loss_coefs = {k: float(v) for k, v in (aux_loss_coefs or {}).items()}
         self.log_aux_metrics = log_aux_metrics
+        self.aux_batch_fraction = float(aux_batch_fraction)
         self.has_aux = callable(getattr(actor, "aux_losses", None))
         names = list(getattr(actor, "aux_loss_names", []))
         unknown = [k for k, v in self.aux_loss_coefs.items() if k not in names and v != 0.0]
@@ -163,6 +172,8 @@ class FaultPPO(PPO):
             aux_losses: dict[str, torch.Tensor] = {}
             if self.has_aux:
                 aux_obs = batch.observations[:original_batch_size] if batch.masks is None else batch.observations
+                if batch.masks is None and self.aux_batch_fraction < 1.0:
+                    aux_obs = aux_obs[: max(1, round(self.aux_batch_fraction * original_batch_size))]
                 aux_losses = self.actor.aux_losses(aux_obs, masks=batch.masks)  # type: ignore[operator]
                 for name, aux_loss in aux_losses.items():
                     coef = self._aux_coef(name)
