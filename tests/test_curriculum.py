@@ -211,3 +211,17 @@ def test_verdicts_change_nothing_and_judge_by_either_rule():
     assert tc.levels.tolist() == [0, 3, 9] and torch.equal(tc.generator.get_state(), state)
     with pytest.raises(ValueError, match="no promote/demote rule"):
         tc.verdicts(distance, speed, 20.0, time_out, mode="random_capped")
+
+
+def test_release_task_keeps_every_fault_on_levels_0_and_1():
+    from faultloco.config import load_named
+
+    cfg = load_named("task", "go2_rough_release")["curriculum"]
+    assert cfg["mode"] == "random_capped"
+    tc = make(n=2000, seed=3, **cfg)
+    assert set(tc.levels.tolist()) == {0, 1}
+    expert = torch.arange(2000) % 4
+    for _ in range(3):
+        tc.update(torch.ones(2000, dtype=torch.bool), torch.full((2000,), 9.0), torch.zeros(2000), 20.0, expert)
+        for e in range(4):
+            assert set(tc.levels[expert == e].tolist()) == {0, 1}
