@@ -69,9 +69,10 @@ class FaultPPO(PPO):
             process's setting as it is (an embedding project's own choice).
         aux_batch_fraction: share of each mini-batch the aux losses see, in (0, 1]. The mini-batches are
             random permutations of the rollout, so their leading samples are a uniform subsample: a view, no
-            gather. The aux networks get no gradient from PPO (the actor sees their outputs detached), so this
-            only trades their gradient noise for update time; the authors trained theirs on batches of 512
-            (reference.md §7.3). 1.0: every sample, as before.
+            gather. The MoE's estimator and classifier get no gradient from PPO (the actor sees their outputs
+            detached), so for them this only trades gradient noise for update time; the authors trained theirs
+            on batches of 512 (reference.md §7.3). The gated MoE's gate losses also see only that share.
+            1.0: every sample, as before.
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         if not 0.0 < float(aux_batch_fraction) <= 1.0:
