@@ -72,7 +72,7 @@ class FaultPPO(PPO):
             gather. The MoE's estimator and classifier get no gradient from PPO (the actor sees their outputs
             detached), so for them this only trades gradient noise for update time; the authors trained theirs
             on batches of 512 (reference.md §7.3). The gated MoE's gate losses also see only that share.
-            1.0: every sample, as before.
+            1.0: every sample, as before. Recurrent actors (padded batches) always use the whole batch.
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         if not 0.0 < float(aux_batch_fraction) <= 1.0:
@@ -172,8 +172,8 @@ class FaultPPO(PPO):
             # auxiliary losses of the actor (velocity estimator, fault classifier, gate losses)
             aux_losses: dict[str, torch.Tensor] = {}
             if self.has_aux:
-                aux_obs = batch.observations[:original_batch_size] if batch.masks is None else batch.observations
-                if batch.masks is None and self.aux_batch_fraction < 1.0:
+                aux_obs = batch.observations  # recurrent (padded) batches: whole
+                if batch.masks is None:  # without the symmetry copies, thinned per aux_batch_fraction
                     aux_obs = aux_obs[: max(1, round(self.aux_batch_fraction * original_batch_size))]
                 aux_losses = self.actor.aux_losses(aux_obs, masks=batch.masks)  # type: ignore[operator]
                 for name, aux_loss in aux_losses.items():
