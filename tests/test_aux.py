@@ -88,3 +88,40 @@ def test_estimator_and_classifier_learn(data: tuple[TensorDict, TensorDict], net
     assert m["Aux/fault_cls_acc"] >= 0.95
     assert m["Aux/routing_acc"] >= 0.95
     assert m["Aux/vel_rmse"] < 0.1
+
+
+def test_masked_columns_hide_those_inputs_only() -> None:
+    """A masked column cannot change the output (in forward and in the exports, which copy the module); others can.
+    The mask is rebuilt from the config, not stored: a checkpoint without it loads."""
+    torch.manual_seed(0)
+    net = FaultClassifier(10, 3, history_length=1, masked_columns=[[2, 5], [8, 10]])
+    x = torch.randn(4, 10)
+    y = net(x)
+    hidden = x.clone()
+    hidden[:, 2:5] += 5.0
+    hidden[:, 8:] -= 3.0
+    assert torch.equal(net(hidden), y)
+    shown = x.clone()
+    shown[:, 5] += 1.0
+    assert not torch.allclose(net(shown), y)
+    assert "input_keep" not in net.state_dict()
+    plain = FaultClassifier(10, 3, history_length=1)
+    plain.load_state_dict(net.state_dict())  # same parameters, strict: the mask adds no key
+    with pytest.raises(ValueError, match="outside the input of dim 10"):
+        FaultClassifier(10, 3, history_length=1, masked_columns=[[8, 12]])
+    with pytest.raises(ValueError, match="build the model through FaultLocoRunner"):
+        FaultClassifier(10, 3, history_length=1, masked_terms=["last_action"])
+
+
+def test_runner_turns_masked_terms_into_every_history_slot(flat_env) -> None:
+    """``masked_terms: [last_action]`` becomes the 5 history slots of last_action in the estimator group (per-frame
+    offset 36..48 of 48 features); an unknown term is an error that lists the group's terms."""
+    from faultloco.runners import fill_model_cfg_from_env
+
+    cfg = {"class_name": "faultloco.modules:MoEActor", "classifier_cfg": {"type": "mlp", "masked_terms": ["last_action"]}}
+    filled = fill_model_cfg_from_env(cfg, flat_env)
+    assert filled["classifier_cfg"]["masked_columns"] == [[36 + 48 * k, 48 + 48 * k] for k in range(5)]
+    assert "masked_columns" not in cfg["classifier_cfg"]  # the caller's config is left alone
+    cfg["classifier_cfg"]["masked_terms"] = ["last_actions"]
+    with pytest.raises(ValueError, match=r"\['last_actions'\] are not terms of observation group 'estimator'.*joint_vel"):
+        fill_model_cfg_from_env(cfg, flat_env)

@@ -16,6 +16,7 @@ from faultloco.cli import export as export_cli
 from faultloco.cli import play as play_cli
 from faultloco.cli import train as train_cli
 from faultloco.cli import bench as bench_cli
+from faultloco.cli import refine as refine_cli
 from faultloco.cli.common import device_name, list_checkpoints
 from faultloco.runners import policy_only_checkpoint
 
@@ -373,3 +374,53 @@ def test_resume_overrides_a_key_the_run_predates(runs, tmp_path):
     assert resumed["actor"]["schedule_hold_steps"] == 7 and resumed["actor"]["routing"] == "scheduled"
     assert resumed["actor"]["encoder_hidden_dims"] == agent["actor"]["encoder_hidden_dims"]
     assert sorted(list_checkpoints(old))[-1] == 2
+
+
+def test_refine_writes_a_run_that_plays(runs, tmp_path):
+    """faultloco-refine retrains only the classifier (--nets classifier) on its own routing's rollouts, masks
+    last_action out of its input, and writes a run directory that faultloco-play takes."""
+    out = tmp_path / "refined"
+    argv = ["--run", str(runs["moe"]), "--out", str(out), "--num-envs", "8", "--rounds", "2", "--steps", "6",
+            "--epochs", "2", "--nets", "classifier", "--mask-terms", "last_action", "--device", "cpu", "--seed", "1"]
+    assert refine_cli.main(argv) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["model_1.pt", "refine.json", "resolved_agent.yaml",
+                                                     "resolved_task.yaml", "run.json"]
+    report = json.loads((out / "refine.json").read_text())
+    assert [r["pool"] for r in report["rounds"]] == [48, 96]
+    assert set(report["rounds"][0]) >= {"cls_acc_classifier_routed", "cls_acc_label_routed", "loss_classifier"}
+    agent = yaml.safe_load((out / "resolved_agent.yaml").read_text())
+    assert agent["actor"]["classifier_cfg"]["masked_terms"] == ["last_action"]
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["refined_from"]["run"] == str(runs["moe"]) and meta["sessions"][-1]["kind"] == "refine"
+    old, new = (torch.load(d / "model_1.pt", weights_only=False) for d in (runs["moe"], out))
+    changed = {k for k in old["actor_state_dict"] if not torch.equal(old["actor_state_dict"][k], new["actor_state_dict"][k])}
+    assert changed and all(k.startswith("classifier.") for k in changed), changed
+    for k, v in old["critic_state_dict"].items():
+        assert torch.equal(v, new["critic_state_dict"][k])
+    assert new["iter"] == old["iter"] and _adam_steps(new) == _adam_steps(old)
+    play = ["--run", str(out), "--num-envs", "4", "--steps", "3", "--device", "cpu", "--routing", "classifier",
+            "--name", "deploy"]
+    assert play_cli.main(play) == 0
+    assert json.loads((out / "eval" / "deploy" / "metrics.json").read_text())["routing"] == "classifier"
+
+
+def test_refine_bad_inputs_change_nothing(runs, tmp_path, capsys):
+    root = runs["root"]
+    (tmp_path / "taken").mkdir()
+    before, here = _snapshot(root), _snapshot(tmp_path)
+    base = ["--run", str(runs["moe"]), "--num-envs", "4", "--rounds", "1", "--steps", "2", "--device", "cpu"]
+    cases = [
+        (base + ["--out", str(tmp_path / "taken")], "exists already"),
+        (["--run", str(runs["mlp"]), "--out", str(tmp_path / "o1"), "--device", "cpu"],
+         "needs a MoE run with a fault classifier"),
+        (base + ["--out", str(tmp_path / "o2"), "--mask-terms", "last_actions"],
+         "['last_actions'] are not terms of observation group 'estimator'"),
+        (base + ["--out", str(tmp_path / "o3"), "--mix", "classifier=1", "oracle=1"], "unknown routers ['oracle']"),
+        (base + ["--out", str(tmp_path / "o4"), "--mix", "classifier"], "is not ROUTER=WEIGHT"),
+        (base + ["--out", str(tmp_path / "o5"), "--rounds", "0"], "rounds=0 must be >= 1"),
+        (base + ["--out", str(tmp_path / "o6"), "agent.actor.routing=label"], "task.* overrides only"),
+    ]
+    for argv, message in cases:
+        assert refine_cli.main(argv) == 2
+        assert message in capsys.readouterr().err
+    assert _snapshot(root) == before and _snapshot(tmp_path) == here

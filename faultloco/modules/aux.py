@@ -12,7 +12,14 @@ Two network types (reference.md §7.3):
   count changes); the last time step goes through ``fc 128`` (ReLU) and the output layer.
 
 ``VelocityEstimator`` (3 outputs, MSE to the true body-frame base velocity) and ``FaultClassifier``
-(``num_classes`` logits, cross entropy) share this trunk. An optional output scaling ``output_scale * tanh(y)``
+(``num_classes`` logits, cross entropy) share this trunk.
+
+``masked_columns`` (``[[start, stop], ...]`` of the flat input) zeroes those inputs before the network, in the
+exports too. It exists for the classifier: under label routing a reduced-output expert leaves its dead joints'
+``last_action`` at exactly 0, so a classifier that sees ``last_action`` learns *which expert drives* rather
+than *what is broken*, and locks in once it routes itself (``results/scripts/probe_routing_shortcut.py``).
+``masked_terms`` names estimator terms instead; ``FaultLocoRunner`` turns them into columns from the env's
+layout. The mask is a non-persistent buffer: checkpoints without it still load, and the config rebuilds it. An optional output scaling ``output_scale * tanh(y)``
 (the reference used ``2 * tanh`` for the estimator) is available through ``output_scale``.
 """
 
@@ -104,9 +111,22 @@ class HistoryNet(nn.Module):
         dilations: tuple[int, ...] | list[int] = (1, 2, 4),
         fc_dim: int = 128,
         output_scale: float | None = None,
+        masked_columns: list[list[int]] | None = None,
+        masked_terms: list[str] | None = None,
     ) -> None:
         super().__init__()
         self.input_dim = int(input_dim)
+        self.masked_terms = list(masked_terms or [])
+        if self.masked_terms and masked_columns is None:
+            raise ValueError(f"masked_terms {self.masked_terms} need the env's estimator layout: build the model "
+                             "through FaultLocoRunner, or give masked_columns ([[start, stop], ...])")
+        self.masked_columns = [(int(a), int(b)) for a, b in (masked_columns or [])]
+        keep = torch.ones(self.input_dim)
+        for a, b in self.masked_columns:
+            if not 0 <= a < b <= self.input_dim:
+                raise ValueError(f"masked column range [{a}, {b}) is outside the input of dim {self.input_dim}")
+            keep[a:b] = 0.0
+        self.register_buffer("input_keep", keep, persistent=False)
         self.output_dim = int(output_dim)
         self.type = type
         self.history_length = int(history_length)
@@ -123,7 +143,10 @@ class HistoryNet(nn.Module):
             raise ValueError(f"Unknown aux network type '{type}'. Use 'mlp' or 'tcn'.")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.body(x.reshape(-1, self.input_dim))
+        x = x.reshape(-1, self.input_dim)
+        if self.masked_columns:
+            x = x * self.input_keep
+        y = self.body(x)
         if self.use_output_scale:
             y = self.output_scale * torch.tanh(y)
         return y.reshape(list(x.shape[:-1]) + [self.output_dim])

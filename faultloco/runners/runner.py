@@ -16,7 +16,7 @@ from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
 __all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env",
-           "policy_only_checkpoint", "PolicyOnlyCheckpointError"]
+           "masked_term_columns", "policy_only_checkpoint", "PolicyOnlyCheckpointError"]
 
 ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
 
@@ -48,7 +48,25 @@ def fill_model_cfg_from_env(model_cfg: dict, env: VecEnv) -> dict:
     if experts is not None and ("class_to_expert" in params or "class_to_expert" in cfg):
         if cfg.get("class_to_expert") in (None, "auto"):
             cfg["class_to_expert"] = list(experts)
+    for key in ("estimator_cfg", "classifier_cfg"):
+        aux = cfg.get(key)
+        if isinstance(aux, dict) and aux.get("masked_terms"):
+            group = cfg.get("estimator_group", "estimator")
+            aux["masked_columns"] = masked_term_columns(env, group, aux["masked_terms"], f"{key}.masked_terms")
     return cfg
+
+
+def masked_term_columns(env: VecEnv, group: str, terms: list[str], what: str) -> list[list[int]]:
+    """``[start, stop]`` of every history slot of ``terms`` in the env's observation group ``group``."""
+    manager = getattr(env, "observations", None)
+    if manager is None or not hasattr(manager, "group_layout"):
+        raise ValueError(f"{what}: the env exposes no observation layout; give masked_columns instead")
+    layout = [(label.split("[")[0], start, stop) for label, start, stop in manager.group_layout(group)]
+    known = list(dict.fromkeys(name for name, _, _ in layout))
+    unknown = [t for t in terms if t not in known]
+    if unknown:
+        raise ValueError(f"{what}: {unknown} are not terms of observation group {group!r} (its terms: {known})")
+    return [[start, stop] for name, start, stop in layout if name in terms]
 
 
 def check_state_dict_compatible(model: torch.nn.Module, state_dict: dict, name: str) -> None:
