@@ -118,10 +118,11 @@ def test_runner_turns_masked_terms_into_every_history_slot(flat_env) -> None:
     offset 36..48 of 48 features); an unknown term is an error that lists the group's terms."""
     from faultloco.runners import fill_model_cfg_from_env
 
-    cfg = {"class_name": "faultloco.modules:MoEActor", "classifier_cfg": {"type": "mlp", "masked_terms": ["last_action"]}}
+    cls_cfg = {"type": "mlp", "masked_terms": ["last_action"]}
+    cfg = {"class_name": "faultloco.modules:MoEActor", "classifier_cfg": cls_cfg}
     filled = fill_model_cfg_from_env(cfg, flat_env)
     assert filled["classifier_cfg"]["masked_columns"] == [[36 + 48 * k, 48 + 48 * k] for k in range(5)]
     assert "masked_columns" not in cfg["classifier_cfg"]  # the caller's config is left alone
     cfg["classifier_cfg"]["masked_terms"] = ["last_actions"]
-    with pytest.raises(ValueError, match=r"\['last_actions'\] are not terms of observation group 'estimator'.*joint_vel"):
+    with pytest.raises(ValueError, match=r"\['last_actions'\] are not terms of group 'estimator'.*joint_vel"):
         fill_model_cfg_from_env(cfg, flat_env)

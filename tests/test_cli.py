@@ -393,7 +393,8 @@ def test_refine_writes_a_run_that_plays(runs, tmp_path):
     meta = json.loads((out / "run.json").read_text())
     assert meta["refined_from"]["run"] == str(runs["moe"]) and meta["sessions"][-1]["kind"] == "refine"
     old, new = (torch.load(d / "model_1.pt", weights_only=False) for d in (runs["moe"], out))
-    changed = {k for k in old["actor_state_dict"] if not torch.equal(old["actor_state_dict"][k], new["actor_state_dict"][k])}
+    before, after = old["actor_state_dict"], new["actor_state_dict"]
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed and all(k.startswith("classifier.") for k in changed), changed
     for k, v in old["critic_state_dict"].items():
         assert torch.equal(v, new["critic_state_dict"][k])
@@ -414,7 +415,7 @@ def test_refine_bad_inputs_change_nothing(runs, tmp_path, capsys):
         (["--run", str(runs["mlp"]), "--out", str(tmp_path / "o1"), "--device", "cpu"],
          "needs a MoE run with a fault classifier"),
         (base + ["--out", str(tmp_path / "o2"), "--mask-terms", "last_actions"],
-         "['last_actions'] are not terms of observation group 'estimator'"),
+         "['last_actions'] are not terms of group 'estimator'"),
         (base + ["--out", str(tmp_path / "o3"), "--mix", "classifier=1", "oracle=1"], "unknown routers ['oracle']"),
         (base + ["--out", str(tmp_path / "o4"), "--mix", "classifier"], "is not ROUTER=WEIGHT"),
         (base + ["--out", str(tmp_path / "o5"), "--rounds", "0"], "rounds=0 must be >= 1"),

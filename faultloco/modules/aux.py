@@ -12,15 +12,15 @@ Two network types (reference.md §7.3):
   count changes); the last time step goes through ``fc 128`` (ReLU) and the output layer.
 
 ``VelocityEstimator`` (3 outputs, MSE to the true body-frame base velocity) and ``FaultClassifier``
-(``num_classes`` logits, cross entropy) share this trunk.
+(``num_classes`` logits, cross entropy) share this trunk. An optional output scaling ``output_scale * tanh(y)``
+(the reference used ``2 * tanh`` for the estimator) is available through ``output_scale``.
 
 ``masked_columns`` (``[[start, stop], ...]`` of the flat input) zeroes those inputs before the network, in the
 exports too. It exists for the classifier: under label routing a reduced-output expert leaves its dead joints'
 ``last_action`` at exactly 0, so a classifier that sees ``last_action`` learns *which expert drives* rather
 than *what is broken*, and locks in once it routes itself (``results/scripts/probe_routing_shortcut.py``).
 ``masked_terms`` names estimator terms instead; ``FaultLocoRunner`` turns them into columns from the env's
-layout. The mask is a non-persistent buffer: checkpoints without it still load, and the config rebuilds it. An optional output scaling ``output_scale * tanh(y)``
-(the reference used ``2 * tanh`` for the estimator) is available through ``output_scale``.
+layout. The mask is a non-persistent buffer: checkpoints without it still load, and the config rebuilds it.
 """
 
 from __future__ import annotations

@@ -101,8 +101,8 @@ class _Routers:
 
 @torch.no_grad()
 def collect_round(env, actor, routers: _Routers, steps: int, obs) -> tuple[dict[str, torch.Tensor], dict, object]:
-    """Drive ``env`` for ``steps`` steps under the per-env routers; returns the samples (on the CPU), the round's
-    statistics and the last observation (the next round continues from it)."""
+    """Drive ``env`` for ``steps`` steps under the per-env routers; returns the samples (on the env's device), the
+    round's statistics and the last observation (the next round continues from it)."""
     hist, cls, vel = [], [], []
     correct = {r: torch.zeros((), device=env.device) for r in routers.names}
     count = {r: torch.zeros((), device=env.device) for r in routers.names}
@@ -115,9 +115,9 @@ def collect_round(env, actor, routers: _Routers, steps: int, obs) -> tuple[dict[
             m = routers.is_(r)
             correct[r] += ((pred == label) & m).sum()
             count[r] += m.sum()
-        hist.append(obs[actor.estimator_group].cpu())
-        cls.append(label.cpu())
-        vel.append(obs[actor.vel_label_group].cpu())
+        hist.append(obs[actor.estimator_group].clone())  # the pool stays on the env's device: no sync per step
+        cls.append(label.clone())
+        vel.append(obs[actor.vel_label_group].clone())
         cls_expert = actor.class_to_expert[pred]
         label_expert = obs[actor.expert_group].reshape(-1).long()
         driven = obs.clone()
@@ -145,15 +145,13 @@ def train_round(actor, data: dict[str, torch.Tensor], cfg: RefineConfig, gen: to
     for _ in range(cfg.epochs):
         perm = torch.randperm(n, generator=gen)
         for start in range(0, n, cfg.batch_size):
-            idx = perm[start : start + cfg.batch_size]
+            idx = perm[start : start + cfg.batch_size].to(data["history"].device)
             hist = data["history"][idx].to(device)
+            labels = {"classifier": data["fault_class"][idx].to(device),
+                      "estimator": data["base_lin_vel"][idx].to(device)}
             with torch.no_grad():
                 est_in = actor.aux_normalizer(hist)  # frozen: the policy's own normalizer stays as trained
-            losses = {}
-            if "classifier" in cfg.nets:
-                losses["classifier"] = actor.classifier.loss(actor.classifier(est_in), data["fault_class"][idx].to(device))
-            if "estimator" in cfg.nets:
-                losses["estimator"] = actor.estimator.loss(actor.estimator(est_in), data["base_lin_vel"][idx].to(device))
+            losses = {name: nets[name].loss(nets[name](est_in), labels[name]) for name in cfg.nets}
             optimizer.zero_grad()
             sum(losses.values()).backward()
             optimizer.step()

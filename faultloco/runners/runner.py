@@ -65,7 +65,7 @@ def masked_term_columns(env: VecEnv, group: str, terms: list[str], what: str) ->
     known = list(dict.fromkeys(name for name, _, _ in layout))
     unknown = [t for t in terms if t not in known]
     if unknown:
-        raise ValueError(f"{what}: {unknown} are not terms of observation group {group!r} (its terms: {known})")
+        raise ValueError(f"{what}: {unknown} are not terms of group {group!r} (its terms: {known})")
     return [[start, stop] for name, start, stop in layout if name in terms]
 
 
