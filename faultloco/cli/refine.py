@@ -87,9 +87,10 @@ def _parse_mix(items: list[str]) -> dict[str, float]:
 def _refined_agent_cfg(agent_cfg: dict, mask_terms: list[str] | None) -> dict:
     cfg = copy.deepcopy(agent_cfg)
     actor = cfg.get("actor", {})
-    if not str(actor.get("class_name", "")).endswith(("MoEActor", "GatedMoEActor")) or not actor.get("classifier_cfg"):
-        raise CLIError("faultloco-refine needs a MoE run with a fault classifier "
-                       f"(actor class_name {actor.get('class_name')!r})")
+    name = str(actor.get("class_name", "")).replace(":", ".").split(".")[-1]
+    if name != "MoEActor" or not actor.get("classifier_cfg"):
+        raise CLIError("faultloco-refine needs a MoE run with a fault classifier that routes (MoEActor; the gated "
+                       f"MoE routes by its gate), not actor class_name {actor.get('class_name')!r}")
     if mask_terms is not None:
         cls_cfg = actor["classifier_cfg"]
         cls_cfg = {"type": cls_cfg} if isinstance(cls_cfg, str) else dict(cls_cfg)

@@ -166,6 +166,10 @@ def train_round(actor, data: dict[str, torch.Tensor], cfg: RefineConfig, gen: to
 def refine_aux_networks(env, actor, cfg: RefineConfig, log=print) -> list[dict]:
     """Run ``cfg.rounds`` DAgger rounds on ``actor`` (a MoEActor, refined in place); returns per-round stats."""
     cfg.check()
+    from faultloco.modules.gated import GatedMoEActor
+
+    if isinstance(actor, GatedMoEActor) or not hasattr(actor, "class_to_expert"):
+        raise ValueError(f"refine: {type(actor).__name__} is not routed by its classifier (needs a MoEActor)")
     for net in cfg.nets:
         if getattr(actor, net, None) is None:
             raise ValueError(f"refine: the actor has no {net} to refine")
