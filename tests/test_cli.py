@@ -425,3 +425,25 @@ def test_refine_bad_inputs_change_nothing(runs, tmp_path, capsys):
         assert refine_cli.main(argv) == 2
         assert message in capsys.readouterr().err
     assert _snapshot(root) == before and _snapshot(tmp_path) == here
+
+
+def test_probe_routing_shortcut_writes_the_grid(runs, tmp_path):
+    """results/scripts/probe_routing_shortcut.py: every (fault, forced expert) pair gets robots, and each cell's
+    predicted-class shares sum to 1."""
+    import importlib.util
+
+    script = Path(__file__).parents[1] / "results" / "scripts" / "probe_routing_shortcut.py"
+    spec = importlib.util.spec_from_file_location("probe_routing_shortcut", script)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    out = tmp_path / "probe.json"
+    assert probe.main(["--run", str(runs["moe"]), "--num-envs", "16", "--steps", "6", "--skip", "0",
+                       "--out", str(out)]) == 0
+    grid = json.loads(out.read_text())["predicted_class_share"]
+    assert list(grid) == ["no_fail", "LF", "LH", "LH+RH"]
+    for fault, cells in grid.items():
+        assert len(cells) == 4
+        for shares in cells.values():
+            assert sum(shares.values()) == pytest.approx(1.0, abs=2e-3)
+    with pytest.raises(SystemExit, match="multiple of 16"):
+        probe.main(["--run", str(runs["moe"]), "--num-envs", "8", "--steps", "2"])
