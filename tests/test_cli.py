@@ -403,6 +403,24 @@ def test_refine_writes_a_run_that_plays(runs, tmp_path):
             "--name", "deploy"]
     assert play_cli.main(play) == 0
     assert json.loads((out / "eval" / "deploy" / "metrics.json").read_text())["routing"] == "classifier"
+    # the exported deployment graph carries the mask: last_action (per-frame 36..48 of 48) cannot move the logits
+    import numpy as np
+    import onnxruntime as ort
+
+    onnx_path = tmp_path / "refined.onnx"
+    assert export_cli.main(["--run", str(out), "--out", str(onnx_path)]) == 0
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    names = [o.name for o in sess.get_outputs()]
+
+    def logits(est: np.ndarray) -> np.ndarray:
+        feed = {"policy_obs": np.zeros((1, 216), np.float32), "estimator_obs": est[None],
+                "expert_override": np.array([-1], np.int64)}
+        return dict(zip(names, sess.run(None, feed)))["fault_logits"]
+
+    base, actions, joints = (np.zeros(240, np.float32) for _ in range(3))
+    actions.reshape(5, 48)[:, 36:] = 3.0
+    joints.reshape(5, 48)[:, 12:24] = 3.0
+    assert np.array_equal(logits(actions), logits(base)) and not np.allclose(logits(joints), logits(base))
 
 
 def test_refine_bad_inputs_change_nothing(runs, tmp_path, capsys):
