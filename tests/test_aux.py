@@ -101,6 +101,7 @@ def test_masked_columns_hide_those_inputs_only() -> None:
     hidden[:, 2:5] += 5.0
     hidden[:, 8:] -= 3.0
     assert torch.equal(net(hidden), y)
+    assert net(x.reshape(2, 2, 10)).shape == (2, 2, 3)  # leading dims are kept
     shown = x.clone()
     shown[:, 5] += 1.0
     assert not torch.allclose(net(shown), y)

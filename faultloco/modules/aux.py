@@ -143,10 +143,10 @@ class HistoryNet(nn.Module):
             raise ValueError(f"Unknown aux network type '{type}'. Use 'mlp' or 'tcn'.")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.reshape(-1, self.input_dim)
+        flat = x.reshape(-1, self.input_dim)
         if self.masked_columns:
-            x = x * self.input_keep
-        y = self.body(x)
+            flat = flat * self.input_keep
+        y = self.body(flat)
         if self.use_output_scale:
             y = self.output_scale * torch.tanh(y)
         return y.reshape(list(x.shape[:-1]) + [self.output_dim])

@@ -120,7 +120,7 @@ def collect_round(env, actor, routers: _Routers, steps: int, obs) -> tuple[dict[
         vel.append(obs[actor.vel_label_group].clone())
         cls_expert = actor.class_to_expert[pred]
         label_expert = obs[actor.expert_group].reshape(-1).long()
-        driven = obs.clone()
+        driven = obs.copy()  # shallow: the expert slot is replaced, the rest shared
         driven[actor.expert_group] = routers.expert(cls_expert, label_expert).reshape(expert_shape).to(
             obs[actor.expert_group].dtype)
         obs, _, dones, _ = env.step(actor(driven))
