@@ -102,6 +102,8 @@ def test_masked_columns_hide_those_inputs_only() -> None:
     hidden[:, 8:] -= 3.0
     assert torch.equal(net(hidden), y)
     assert net(x.reshape(2, 2, 10)).shape == (2, 2, 3)  # leading dims are kept
+    scripted = torch.jit.script(net)  # the TorchScript export path
+    assert torch.allclose(scripted(hidden), y, atol=1e-6)
     shown = x.clone()
     shown[:, 5] += 1.0
     assert not torch.allclose(net(shown), y)

@@ -127,6 +127,7 @@ class HistoryNet(nn.Module):
                 raise ValueError(f"masked column range [{a}, {b}) is outside the input of dim {self.input_dim}")
             keep[a:b] = 0.0
         self.register_buffer("input_keep", keep, persistent=False)
+        self.has_mask = bool(self.masked_columns)  # a plain bool for TorchScript (an empty list has no type)
         self.output_dim = int(output_dim)
         self.type = type
         self.history_length = int(history_length)
@@ -144,7 +145,7 @@ class HistoryNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat = x.reshape(-1, self.input_dim)
-        if self.masked_columns:
+        if self.has_mask:
             flat = flat * self.input_keep
         y = self.body(flat)
         if self.use_output_scale:
