@@ -137,8 +137,9 @@ def classifier_route(
     the ``fallback`` expert (the healthy one) wherever that class's probability is below ``min_prob``.
 
     The plain argmax is the paper's rule. The threshold is for deployment from reset: a standing robot's
-    history says nothing about its fault, and an argmax there picks a fault expert whose gait the classifier
-    then keeps confirming (``docs/results.md``).
+    history says nothing about its fault, and an argmax there picks a fault expert whose action signature a
+    classifier trained only under label routing then keeps confirming (``docs/results.md``, tenth session;
+    ``faultloco-refine`` removes the cause).
     """
     expert = class_to_expert[logits.argmax(dim=-1)]
     if min_prob <= 0.0:

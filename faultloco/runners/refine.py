@@ -10,7 +10,7 @@ recognising the expert's action signature instead of the fault, and then confirm
 Both networks get no PPO gradient (the actor reads their outputs detached), so they can be refined after
 training without touching the policy. Each round here drives every env with a router drawn per episode:
 
-- ``classifier``: the classifier routes (deployment);
+- ``classifier``: the classifier routes by the deployment rule (``classifier_route``, with the run's gate);
 - ``label``: the true expert drives (the training distribution, so nothing is forgotten);
 - ``random``: a uniformly drawn expert, re-drawn with probability ``switch_prob`` per step. The driving expert
   then carries no information about the fault, so only the fault's own signature predicts the label.
@@ -27,6 +27,8 @@ import copy
 from dataclasses import asdict, dataclass, field
 
 import torch
+
+from faultloco.modules.moe import classifier_route
 
 ROUTERS = ("classifier", "label", "random")
 NETS = ("classifier", "estimator")
@@ -108,8 +110,8 @@ def collect_round(env, actor, routers: _Routers, steps: int, obs) -> tuple[dict[
     count = {r: torch.zeros((), device=env.device) for r in routers.names}
     expert_shape = obs[actor.expert_group].shape
     for _ in range(steps):
-        est_in = actor._est_input(obs)
-        pred = actor.fault_logits(obs, est_in).argmax(-1)
+        logits = actor.fault_logits(obs)
+        pred = logits.argmax(-1)
         label = obs[actor.fault_class_group].reshape(-1).long()
         for r in routers.names:
             m = routers.is_(r)
@@ -118,7 +120,9 @@ def collect_round(env, actor, routers: _Routers, steps: int, obs) -> tuple[dict[
         hist.append(obs[actor.estimator_group].clone())  # the pool stays on the env's device: no sync per step
         cls.append(label.clone())
         vel.append(obs[actor.vel_label_group].clone())
-        cls_expert = actor.class_to_expert[pred]
+        # the deployment rule itself (argmax, or the confidence gate of classifier_min_prob)
+        cls_expert = classifier_route(logits, actor.class_to_expert, actor.classifier_min_prob,
+                                      actor.classifier_fallback_expert)
         label_expert = obs[actor.expert_group].reshape(-1).long()
         driven = obs.copy()  # shallow: the expert slot is replaced, the rest shared
         driven[actor.expert_group] = routers.expert(cls_expert, label_expert).reshape(expert_shape).to(
@@ -138,7 +142,7 @@ def train_round(actor, data: dict[str, torch.Tensor], cfg: RefineConfig, gen: to
     optimizer = torch.optim.Adam(params, lr=cfg.learning_rate)
     device = next(iter(params)).device
     n = data["history"].shape[0]
-    sums = {n_: 0.0 for n_ in cfg.nets}
+    sums = {n_: torch.zeros((), device=device) for n_ in cfg.nets}  # on the device: no sync per batch
     batches = 0
     for net in cfg.nets:
         nets[net].train()
@@ -156,11 +160,11 @@ def train_round(actor, data: dict[str, torch.Tensor], cfg: RefineConfig, gen: to
             sum(losses.values()).backward()
             optimizer.step()
             for k, v in losses.items():
-                sums[k] += float(v.detach())
+                sums[k] += v.detach()
             batches += 1
     for net in cfg.nets:
         nets[net].eval()
-    return {f"loss_{k}": v / max(batches, 1) for k, v in sums.items()}
+    return {f"loss_{k}": float(v) / max(batches, 1) for k, v in sums.items()}
 
 
 def refine_aux_networks(env, actor, cfg: RefineConfig, log=print) -> list[dict]:
