@@ -161,6 +161,23 @@ def test_play_compare_two_runs(runs):
     assert (out / "per_env_mlp_small.csv").is_file() and not (runs["mlp"] / "eval" / "cmp").exists()
 
 
+def test_play_mirror_adds_the_right_side_modes(runs):
+    """--mirror evaluates RF and RH through the LF and LH twins: the MoE in its classifier's frame, the MLP (no
+    classifier) in the label frame, which mirrors exactly the RF and RH robots."""
+    argv = ["--run", str(runs["moe"]), "--compare", str(runs["mlp"]), "--num-envs", "6", "--steps", "6",
+            "--device", "cpu", "--eval-noise", "off", "--mirror", "classifier", "--routing", "classifier",
+            "--name", "mirror"]
+    assert play_cli.main(argv) == 0
+    moe, mlp = json.loads((runs["moe"] / "eval" / "mirror" / "compare.json").read_text())["runs"]
+    for r in (moe, mlp):
+        assert list(r["modes"]) == ["no_fail", "LF", "LH", "LH+RH", "RF", "RH"]
+        assert r["fault_set"] == ["no_fail", "LF", "LH", "LH+RH", "RF", "RH"]
+        assert r["mirror"]["policy_classes"] == ["no_fail", "LF", "LH", "LH+RH"]
+    assert moe["mirror"]["frame"] == "classifier" and mlp["mirror"]["frame"] == "label"
+    assert mlp["mirror"]["mirrored_share"] == pytest.approx(2 / 6)
+    assert 0.0 <= moe["modes"]["RF"]["classification_accuracy"] <= 1.0
+
+
 def test_export_onnx_with_metadata(runs, tmp_path):
     import onnx
     import onnxruntime as ort
@@ -265,6 +282,12 @@ def test_play_and_export_bad_inputs_change_nothing(runs, tmp_path, capsys):
         (play_cli.main, ["--run", str(runs["moe"]), "--faults", "LF", "XY", "--device", "cpu"], "unknown fault pattern 'XY'"),
         (play_cli.main, ["--run", str(runs["moe"]), "--faults", "RF", "--num-envs", "2", "--steps", "2",
                          "--device", "cpu"], "not in the policy's fault set"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--faults", "RF", "--num-envs", "2", "--steps", "2",
+                         "--device", "cpu"], "--mirror label|classifier drives RF/RH"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--faults", "LF+RF", "--mirror", "label", "--num-envs", "2",
+                         "--steps", "2", "--device", "cpu"], "nor is its mirror image 'LF+RF'"),
+        (play_cli.main, ["--run", str(runs["moe"]), "--mirror", "classifier", "--routing", "label", "--num-envs", "6",
+                         "--steps", "2", "--device", "cpu"], "--mirror classifier needs the MoE routed by its classifier"),
         (play_cli.main, ["--run", str(runs["moe"]), "--num-envs", "-1", "--device", "cpu"], "--num-envs must be"),
         (play_cli.main, ["--run", str(runs["moe"]), "--classifier-min-prob", "1.5", "--device", "cpu"],
          "--classifier-min-prob 1.5 must be in [0, 1)"),

@@ -3,6 +3,7 @@
     faultloco-play --run RUN --num-envs 400 --steps 2000 --faults no_fail LF LH LH+RH
     faultloco-play --run RUN --onset random --routing classifier          # detection delay after onsets
     faultloco-play --run RUN_MOE --compare RUN_MLP RUN_MOE_SMALL            # side-by-side violins (Fig. 5)
+    faultloco-play --run RUN --mirror classifier --routing classifier     # + RF and RH through the mirror
     faultloco-play --backend mujoco --onnx policy.onnx ...                 # sim-to-sim (faultloco.deploy.sim2sim)
 
 Outputs go to ``<RUN>/eval/<name>/`` (name: --name or a timestamp): metrics.json, per_env.csv, violin.png, and
@@ -61,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classifier-min-prob", type=float, metavar="P",
                    help="MoE classifier routing: below class probability P the fallback (healthy) expert drives "
                         "(default: the agent's classifier_min_prob; 0 = plain argmax, the paper's rule)")
+    p.add_argument("--mirror", choices=["off", "label", "classifier"], default="off",
+                   help="drive --faults modes the policy never trained on (RF, RH) through the left-right mirror of "
+                        "their trained twin (LF, LH): label = mirror robots by their true fault; classifier = by the "
+                        "MoE classifier's confidence in either frame (policies without a classifier use label)")
     p.add_argument("--eval-noise", choices=["on", "off"], default="on", help="observation and action noise")
     p.add_argument("--detect-k", type=int, default=5, help="steps the correct class must persist to count")
     p.add_argument("--device", help="cuda:0 | cpu (default: cuda:0 if available)")
@@ -158,20 +163,37 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
     import torch
 
     from faultloco.eval.metrics import detection_delays, per_env_metrics, summarize_modes
+    from faultloco.eval.mirror import (
+        MirroredPolicy,
+        PolicyClassView,
+        extend_fault_set,
+        policy_class_names,
+        with_mirror_images,
+    )
     from faultloco.eval.rollout import assign_modes, record_rollout, resolve_modes
     from faultloco.runners import FaultLocoRunner
 
     run = entry["run"]
     torch.manual_seed(args.seed)
-    env = build_env(entry["task_cfg"], args.num_envs, args.device)
+    task_cfg, policy_classes, requested = entry["task_cfg"], None, args.faults
+    if args.mirror != "off":
+        policy_classes = policy_class_names(run.task_cfg)
+        requested = args.faults or with_mirror_images(policy_classes)
+        try:
+            task_cfg, _ = extend_fault_set(task_cfg, policy_classes, requested)
+        except ValueError as e:
+            raise CLIError(f"--mirror {args.mirror}: {e}") from None
+    env = build_env(task_cfg, args.num_envs, args.device)
     try:
-        modes = resolve_modes(args.faults, env.fault_class_names)
+        modes = resolve_modes(requested, env.fault_class_names)
         mode_of_env = assign_modes(env, modes)
     except ValueError as e:
-        raise CLIError(str(e)) from None
+        hint = "" if args.mirror != "off" else " (--mirror label|classifier drives RF/RH through their LF/LH twins)"
+        raise CLIError(f"{e}{hint}") from None
     env.observations.noise_enabled = args.eval_noise == "on"
+    runner_env = env if policy_classes is None else PolicyClassView(env, len(policy_classes))
     try:
-        runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
+        runner = FaultLocoRunner(runner_env, run.inference_agent_cfg(), log_dir=None, device=args.device)
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"run {str(run.path)!r}: agent config does not fit the evaluation env: {e}") from None
     infos = load_policy_checkpoint(runner, entry["ckpt_path"], critic=False, optimizer=False, env_state=False)
@@ -192,6 +214,13 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         if min_prob is None:
             raise CLIError(f"run {str(run.path)!r}: --classifier-min-prob but the actor has no classifier routing")
         policy.classifier_min_prob = min_prob = args.classifier_min_prob
+    mirror_frame = None
+    if policy_classes is not None:
+        mirror_frame = args.mirror if getattr(policy, "classifier", None) is not None else "label"
+        if mirror_frame == "classifier" and routing != "classifier":
+            raise CLIError("--mirror classifier needs the MoE routed by its classifier (--routing classifier): "
+                           "label routing would read the robots' unmirrored fault labels")
+        policy = MirroredPolicy(policy, env, len(policy_classes), mirror_frame)
     video_envs = []
     if args.video:
         video_envs = args.video_envs or [mode_of_env.index(m) for m in modes]
@@ -213,6 +242,10 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         "velocity_input": velocity_input, "classifier_min_prob": min_prob,
         "fault_set": env.fault_class_names, "modes": summary,
     }
+    if mirror_frame is not None:
+        as_is, mirrored = policy.frame_counts.tolist()
+        result["mirror"] = {"frame": mirror_frame, "policy_classes": policy_classes,
+                            "mirrored_share": mirrored / max(as_is + mirrored, 1)}
     clips = {}
     if video_envs:
         from faultloco.eval.video import render_clip
@@ -261,7 +294,7 @@ def play(args: argparse.Namespace, argv: list[str] | None) -> int:
     settings = {
         "command": command_line(PROG, argv), "num_envs": args.num_envs, "steps": args.steps, "seed": args.seed,
         "onset": args.onset, "eval_noise": args.eval_noise, "routing": args.routing,
-        "velocity_input": args.velocity_input, "detect_k": args.detect_k,
+        "velocity_input": args.velocity_input, "detect_k": args.detect_k, "mirror": args.mirror,
         "faults": args.faults, "device": args.device, "device_name": device_name(args.device),
         "versions": versions(),
         "reward": "sum of the env reward (x dt) per env over the window, across auto-resets (reference.md §9)",

@@ -22,14 +22,23 @@ GATE=${GATE:-0.5}
 : "${MOE:?set MOE to the MoE run directory}" "${MLP:?set MLP to the MLP run directory}"
 K=$(ls "$MOE"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1/' | sort -n | tail -n 1)
 [[ -n $K ]] || { echo "eval_pair.sh: no model_*.pt in $MOE" >&2; exit 2; }
-play() { echo "== faultloco-play $*"; python -m faultloco.cli.play "$@" 2>&1 | grep -v "^\s*$" | tail -n 14; }
-play --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS" --name "fig4_it$K"
-play --run "$MOE" --compare "$MLP" --routing label --velocity-input true --num-envs "$NUM_ENVS" --steps "$STEPS" \
-  --name "fig4_oracle_it$K"
-play --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS" --name "route_label_it$K"
-play --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name "onset_cls_it$K"
-play --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS" --name "onset_label_it$K"
-play --run "$MOE" --routing classifier --classifier-min-prob "$GATE" --num-envs "$NUM_ENVS" --steps "$STEPS" \
-  --name "fig4_gate_it$K"
+# ONLY="fig4 onset_cls" runs just those steps (default: all six); each step's directory is copied to $OUT/eval as
+# soon as it is written, so a call cut short by its time limit still returns the finished steps.
+ONLY=${ONLY:-fig4 fig4_oracle route_label onset_cls onset_label fig4_gate}
 mkdir -p "$OUT/eval"
-cp -r "$MOE/eval/." "$OUT/eval/"
+step() {
+  local name=$1; shift
+  [[ " $ONLY " == *" $name "* ]] || return 0
+  local t0=$SECONDS
+  echo "== faultloco-play $* --name ${name}_it$K"
+  python -m faultloco.cli.play "$@" --name "${name}_it$K" 2>&1 | grep -v "^\s*$" | tail -n 14
+  cp -r "$MOE/eval/${name}_it$K" "$OUT/eval/" 2>/dev/null
+  echo "== ${name}_it$K: $((SECONDS - t0)) s"
+}
+step fig4 --run "$MOE" --compare "$MLP" --num-envs "$NUM_ENVS" --steps "$STEPS"
+step fig4_oracle --run "$MOE" --compare "$MLP" --routing label --velocity-input true --num-envs "$NUM_ENVS" \
+  --steps "$STEPS"
+step route_label --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$STEPS"
+step onset_cls --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS"
+step onset_label --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS"
+step fig4_gate --run "$MOE" --routing classifier --classifier-min-prob "$GATE" --num-envs "$NUM_ENVS" --steps "$STEPS"
