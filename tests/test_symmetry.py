@@ -232,3 +232,49 @@ def test_unmirrored_term_is_named(rough_env):
             ObservationMirror(mgr, [0], "cpu")
     finally:
         OBS_TERMS.pop("lopsided_probe")
+
+
+def test_mirror_augmentation_needs_a_mirror_closed_fault_set(rough_env):
+    from faultloco.envs.symmetry import mirror_augmentation
+
+    with pytest.raises(ValueError, match=r"lacks the mirror images \['RF', 'RH'\]"):
+        mirror_augmentation(rough_env, rough_env.get_observations(), None)
+
+
+def test_mirror_augmentation_trains_the_moe_through_rsl_rl_symmetry():
+    """rsl-rl's Symmetry extension with our augmentation: every PPO mini-batch is doubled with its mirror image
+    (labels mapped, the MoE's recorded decisions carried along) and the mirror loss is reported."""
+    from faultloco.config import load_named
+    from faultloco.envs import make_env
+    from faultloco.envs.symmetry import mirror_augmentation
+    from faultloco.modules.moe import RECORD_VEL_KEY
+    from faultloco.runners import FaultLocoRunner
+
+    env = make_env("go2_flat", 7, "cpu", **{"faults.set": "mirrored", "faults.resample_on_reset": False})
+    calls = []
+
+    def spy(env, obs=None, actions=None):
+        out = mirror_augmentation(env, obs, actions)
+        calls.append((obs, actions, out))
+        return out
+
+    cfg = load_named("agent", "moe_small")
+    cfg.update(num_steps_per_env=4)
+    cfg["algorithm"].update(num_mini_batches=1, num_learning_epochs=1, symmetry_cfg={
+        "use_data_augmentation": True, "use_mirror_loss": True, "mirror_loss_coeff": 0.5,
+        "data_augmentation_func": spy})
+    cfg["actor"].update(expert_output_joints=None, routing="scheduled", velocity_input="scheduled")
+    runner = FaultLocoRunner(env, cfg, log_dir=None, device="cpu")
+    losses, update = [], runner.alg.update
+    runner.alg.update = lambda: losses.append(update()) or losses[-1]
+    runner.learn(num_learning_iterations=1)
+    assert losses and losses[0]["symmetry"] > 0.0
+    obs, actions, (aug_obs, aug_act) = next(c for c in calls if c[1] is not None)
+    n = obs.batch_size[0]
+    assert n == 7 * 4 and aug_obs.batch_size[0] == 2 * n and aug_act.shape[0] == 2 * n
+    names = env.fault_class_names
+    mirrored_names = [names[c] for c in aug_obs["fault_class"][n:].tolist()]
+    assert mirrored_names == [mirror_pattern_name(names[c]) for c in obs["fault_class"].tolist()]
+    assert torch.equal(aug_obs["expert"][n:], obs["expert"])
+    torch.testing.assert_close(aug_obs[RECORD_VEL_KEY][n:], obs[RECORD_VEL_KEY] * torch.tensor(VECTOR))
+    torch.testing.assert_close(aug_act[n:, 0], -actions[:, 1])  # FL hip <- -FR hip

@@ -128,7 +128,10 @@ class ObservationMirror:
     are mapped through ``class_map`` (class index in the env -> class index seen through the mirror).
     """
 
-    def __init__(self, manager, class_map: list[int], device: torch.device | str) -> None:
+    def __init__(self, manager, class_map: list[int], device: torch.device | str,
+                 extra: dict[str, SignedPerm | None] | None = None) -> None:
+        """``extra``: keys that are not observation groups (e.g. the MoE's recorded rollout decisions) with their
+        signed permutation, or None for side-free values."""
         self.device = torch.device(device)
         self.class_map = torch.tensor(class_map, dtype=torch.long, device=self.device)
         ctx = {"height_scan_points": manager.height_scan_points().cpu()}
@@ -153,6 +156,13 @@ class ObservationMirror:
                 sign += s
             self._cols[name] = (torch.tensor(perm, dtype=torch.long, device=self.device),
                                 torch.tensor(sign, device=self.device))
+        self._identity: set[str] = set()
+        for key, sp in (extra or {}).items():
+            if sp is None:
+                self._identity.add(key)
+            else:
+                self._cols[key] = (torch.tensor(sp[0], dtype=torch.long, device=self.device),
+                                   torch.tensor(sp[1], device=self.device))
         perm, sign = joint_mirror(angular=True)
         self._actions = (torch.tensor(perm, device=self.device), torch.tensor(sign, device=self.device))
 
@@ -161,6 +171,9 @@ class ObservationMirror:
         out = {}
         for key in obs.keys():
             x = obs[key]
+            if key in self._identity:
+                out[key] = x
+                continue
             if key in self._labels:
                 y = self.class_map[x.long()].to(x.dtype) if self._labels[key] == "fault_class" else x
                 m = mask.reshape(mask.shape + (1,) * (x.dim() - 1))
@@ -179,5 +192,37 @@ class ObservationMirror:
         return torch.where(mask[:, None], actions[:, perm] * sign.to(actions.dtype), actions)
 
 
-__all__ = ["MIRROR_LEG", "TERM_MIRRORS", "ObservationMirror", "class_mirror", "grid_mirror", "joint_mirror",
+def mirror_augmentation(env, obs: TensorDict | None = None, actions: torch.Tensor | None = None):
+    """rsl-rl's ``symmetry_cfg.data_augmentation_func``: ``[original; mirrored]`` observations and actions.
+
+    For ``algorithm.symmetry_cfg: {use_data_augmentation: true, data_augmentation_func:
+    "faultloco.envs.symmetry:mirror_augmentation"}``. The mirror of a sample must be a sample the task can produce,
+    so the fault set must hold every class's mirror image (``faults.set=mirrored``); a set that does not is an
+    error naming what is missing.
+    """
+    mirror = getattr(env, "_faultloco_mirror", None)
+    if mirror is None:
+        from faultloco.modules.moe import RECORD_EXPERT_KEY, RECORD_VEL_KEY
+
+        names = env.fault_class_names
+        class_map = class_mirror(names)
+        missing = [mirror_pattern_name(n) for n, m in zip(names, class_map) if m < 0]
+        if missing:
+            raise ValueError(f"mirror augmentation: the fault set {names} lacks the mirror images {missing}; its "
+                             "mirrored samples would have no label (use faults.set=mirrored, or add them)")
+        vec = (list(range(3)), VECTOR)
+        mirror = ObservationMirror(env.observations, class_map, env.device,
+                                   extra={RECORD_EXPERT_KEY: None, RECORD_VEL_KEY: vec})
+        env._faultloco_mirror = mirror
+    out_obs = out_act = None
+    if obs is not None:
+        everyone = torch.ones(obs.batch_size[0], dtype=torch.bool, device=obs.device)
+        out_obs = torch.cat([obs, mirror.observations(obs, everyone)], dim=0)
+    if actions is not None:
+        everyone = torch.ones(actions.shape[0], dtype=torch.bool, device=actions.device)
+        out_act = torch.cat([actions, mirror.actions(actions, everyone)], dim=0)
+    return out_obs, out_act
+
+
+__all__ = ["mirror_augmentation", "MIRROR_LEG", "TERM_MIRRORS", "ObservationMirror", "class_mirror", "grid_mirror", "joint_mirror",
            "leg_mirror", "mirror_pattern_name"]
