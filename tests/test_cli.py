@@ -488,3 +488,25 @@ def test_probe_routing_shortcut_writes_the_grid(runs, tmp_path):
             assert sum(shares.values()) == pytest.approx(1.0, abs=2e-3)
     with pytest.raises(SystemExit, match="multiple of 16"):
         probe.main(["--run", str(runs["moe"]), "--num-envs", "8", "--steps", "2"])
+
+
+def test_probe_mirror_frame_scores_every_rule(runs, tmp_path):
+    """results/scripts/probe_mirror_frame.py: all six modes get robots; every rule's shares are in [0, 1]; for the
+    side-free modes any frame is right."""
+    import importlib.util
+
+    from faultloco.eval.mirror import FRAME_RULES
+
+    script = Path(__file__).parents[1] / "results" / "scripts" / "probe_mirror_frame.py"
+    spec = importlib.util.spec_from_file_location("probe_mirror_frame", script)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    out = tmp_path / "frame.json"
+    assert probe.main(["--run", str(runs["moe"]), "--num-envs", "6", "--steps", "4", "--skip", "0",
+                       "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["modes"] == ["no_fail", "LF", "LH", "LH+RH", "RF", "RH"] and result["steps_per_mode"] == [4.0] * 6
+    assert set(result["rules"]) == set(FRAME_RULES)
+    for rule in result["rules"].values():
+        assert rule["no_fail"]["frame_right"] == 1.0 and rule["LH+RH"]["frame_right"] == 1.0
+        assert all(0.0 <= v <= 1.0 for m in rule.values() for v in m.values())

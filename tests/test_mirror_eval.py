@@ -74,11 +74,25 @@ def test_classifier_frame_follows_the_more_confident_frame(env6, rough_env):
     assert wrapped.fault_logits(obs).shape == (6, 6)
 
 
+def test_frame_rules_differ_where_the_mirror_is_sure_of_a_side_free_class():
+    """An LF robot seen in the mirror looks like an RF robot, which the classifier never saw; if it calls that
+    LH+RH with confidence, the confidence rule mirrors the robot, the side rule keeps it as it is."""
+    from faultloco.eval.mirror import FRAME_RULES
+
+    side = torch.tensor([0.0, 1.0, 1.0, 0.0])  # no_fail, LF, LH, LH+RH
+    p_raw = torch.tensor([[0.1, 0.8, 0.05, 0.05], [0.1, 0.1, 0.1, 0.7]])
+    p_mir = torch.tensor([[0.0, 0.02, 0.02, 0.96], [0.1, 0.8, 0.05, 0.05]])
+    assert FRAME_RULES["confidence"](p_raw, p_mir, side).tolist() == [True, True]
+    assert FRAME_RULES["side"](p_raw, p_mir, side).tolist() == [False, True]
+
+
 def test_classifier_frame_needs_a_classifier(env6):
     with pytest.raises(ValueError, match="needs a policy with a fault classifier"):
         MirroredPolicy(SimpleNamespace(classifier=None), env6, 4, "classifier")
     with pytest.raises(ValueError, match="mirror frame must be one of"):
         MirroredPolicy(_Probe(), env6, 4, "both")
+    with pytest.raises(ValueError, match="mirror rule must be one of"):
+        MirroredPolicy(_Probe(), env6, 4, "classifier", rule="vote")
 
 
 def test_extend_fault_set_appends_after_the_policy_classes():

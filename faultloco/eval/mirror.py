@@ -6,8 +6,9 @@ in the mirror (the *frame*) is decided per step:
 
 - ``label``: by the true fault (the oracle setting, like routing by the fault label): a robot whose fault class is
   not one the policy knows but whose mirror image is;
-- ``classifier``: by the MoE's own fault classifier, run on the robot's history both as it is and mirrored: the
-  mirror is used where the classifier is more confident in it (deployment: no fault label needed).
+- ``classifier``: by the MoE's own fault classifier, run on the robot's history both as it is and mirrored
+  (deployment: no fault label needed). ``FRAME_RULES`` turns the two outputs into a frame; the default, ``side``,
+  mirrors where the one-sided classes (LF, LH) are more probable in the mirror.
 
 The evaluation env holds the policy's own fault classes first, then the mirror-only modes (``extend_fault_set``),
 so class labels and the classifier's outputs keep their meaning; ``PolicyClassView`` shows the runner only the
@@ -25,6 +26,21 @@ from faultloco.envs.faults import HEALTHY, canonical_name, resolve_fault_set
 from faultloco.envs.symmetry import ObservationMirror, class_mirror, mirror_pattern_name
 
 FRAMES = ("off", "label", "classifier")
+
+
+def _by_confidence(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
+    """Mirror where the classifier's top class is more probable in the mirror."""
+    return p_mir.amax(-1) > p_raw.amax(-1)
+
+
+def _by_side(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
+    """Mirror where the one-sided classes (LF, LH: those whose mirror image is not a class) are more probable in
+    the mirror: the frame in which the robot looks like a trained one-sided fault."""
+    return (p_mir * side).sum(-1) > (p_raw * side).sum(-1)
+
+
+# classifier-frame rules: (class probabilities as is [N, K], mirrored [N, K], one-sided classes [K]) -> mirror [N]
+FRAME_RULES = {"confidence": _by_confidence, "side": _by_side}
 
 
 def policy_class_names(task_cfg: dict) -> list[str]:
@@ -104,13 +120,15 @@ class MirroredPolicy:
     robot's "LF" is its "RF"), so accuracy is measured against the robot's true fault.
     """
 
-    def __init__(self, policy, env, num_policy_classes: int, frame: str) -> None:
+    def __init__(self, policy, env, num_policy_classes: int, frame: str, rule: str = "side") -> None:
         if frame not in FRAMES[1:]:
             raise ValueError(f"mirror frame must be one of {FRAMES[1:]}, got {frame!r}")
+        if rule not in FRAME_RULES:
+            raise ValueError(f"mirror rule must be one of {sorted(FRAME_RULES)}, got {rule!r}")
         if frame == "classifier" and getattr(policy, "classifier", None) is None:
             raise ValueError("mirror frame 'classifier' needs a policy with a fault classifier (an MoE actor)")
         names = env.fault_class_names
-        self.policy, self.frame, self.num_policy_classes = policy, frame, num_policy_classes
+        self.policy, self.frame, self.num_policy_classes, self.rule = policy, frame, num_policy_classes, rule
         self.classifier = getattr(policy, "classifier", None)
         self.mirror_of = class_mirror(names)
         self.mirror = ObservationMirror(env.observations, [m if m >= 0 else c for c, m in enumerate(self.mirror_of)],
@@ -121,6 +139,9 @@ class MirroredPolicy:
         self._policy_to_env = torch.tensor(
             [self.mirror_of[k] for k in range(num_policy_classes)], dtype=torch.long, device=dev)
         self.num_env_classes = len(names)
+        # one-sided classes: their mirror image is another class (or none); no_fail and LH+RH are their own
+        self.side_modes = torch.tensor([m != c for c, m in enumerate(self.mirror_of)], device=dev)
+        self.side_classes = self.side_modes[:num_policy_classes].float()
         self.frame_counts = torch.zeros(2, dtype=torch.long, device=dev)  # [as is, mirrored] robot-steps
 
     def __getattr__(self, name: str):
@@ -131,9 +152,9 @@ class MirroredPolicy:
         if self.frame == "label":
             return self._needs_mirror[obs["fault_class"].long().reshape(-1)]
         everyone = torch.ones(obs.batch_size[0], dtype=torch.bool, device=obs.device)
-        conf_raw = torch.softmax(self.policy.fault_logits(obs).float(), -1).amax(-1)
-        conf_mir = torch.softmax(self.policy.fault_logits(self.mirror.observations(obs, everyone)).float(), -1).amax(-1)
-        return conf_mir > conf_raw
+        p_raw = torch.softmax(self.policy.fault_logits(obs).float(), -1)
+        p_mir = torch.softmax(self.policy.fault_logits(self.mirror.observations(obs, everyone)).float(), -1)
+        return FRAME_RULES[self.rule](p_raw, p_mir, self.side_classes)
 
     def fault_logits(self, obs: TensorDict) -> torch.Tensor:
         """Logits [N, env classes]: the policy class k of a mirrored robot is the env class ``mirror(k)``."""
@@ -153,5 +174,5 @@ class MirroredPolicy:
         return self.mirror.actions(self.policy(self.mirror.observations(obs, rows)), rows)
 
 
-__all__ = ["FRAMES", "MirroredPolicy", "PolicyClassView", "extend_fault_set", "policy_class_names",
+__all__ = ["FRAMES", "FRAME_RULES", "MirroredPolicy", "PolicyClassView", "extend_fault_set", "policy_class_names",
            "with_mirror_images"]

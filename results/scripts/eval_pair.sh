@@ -11,6 +11,8 @@
 # 3. onset_cls / onset_label: faults start mid-episode (random onset); the classifier's accuracy and detection
 #                   delay, and the reward gap to label routing.
 # 4. fig4_gate:     the deployment setting with the classifier's confidence gate (--classifier-min-prob GATE).
+# 5. fig4_mirror:   Fig. 4 with the mirrors: the six modes no_fail, LF, LH, LH+RH, RF, RH; RF and RH through the
+#                   left-right mirror (--mirror classifier for the MoE, by the fault label for the MLP).
 # Every eval directory (metrics.json, compare.json, per_env*.csv, violin plots) is named <step>_it<K> after the
 # MoE run's latest checkpoint K (so a later checkpoint's evaluation does not collide with an earlier one) and
 # copied under $OUT/eval.
@@ -22,9 +24,9 @@ GATE=${GATE:-0.5}
 : "${MOE:?set MOE to the MoE run directory}" "${MLP:?set MLP to the MLP run directory}"
 K=$(ls "$MOE"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt/\1/' | sort -n | tail -n 1)
 [[ -n $K ]] || { echo "eval_pair.sh: no model_*.pt in $MOE" >&2; exit 2; }
-# ONLY="fig4 onset_cls" runs just those steps (default: all six); each step's directory is copied to $OUT/eval as
+# ONLY="fig4 onset_cls" runs just those steps (default: all seven); each step's directory is copied to $OUT/eval as
 # soon as it is written, so a call cut short by its time limit still returns the finished steps.
-ONLY=${ONLY:-fig4 fig4_oracle route_label onset_cls onset_label fig4_gate}
+ONLY=${ONLY:-fig4 fig4_oracle route_label onset_cls onset_label fig4_gate fig4_mirror}
 mkdir -p "$OUT/eval"
 step() {
   local name=$1; shift
@@ -42,3 +44,5 @@ step route_label --run "$MOE" --routing label --num-envs "$NUM_ENVS" --steps "$S
 step onset_cls --run "$MOE" --routing classifier --onset random --num-envs "$NUM_ENVS" --steps "$STEPS"
 step onset_label --run "$MOE" --routing label --onset random --num-envs "$NUM_ENVS" --steps "$STEPS"
 step fig4_gate --run "$MOE" --routing classifier --classifier-min-prob "$GATE" --num-envs "$NUM_ENVS" --steps "$STEPS"
+step fig4_mirror --run "$MOE" --compare "$MLP" --routing classifier --mirror classifier --num-envs "$NUM_ENVS" \
+  --steps "$STEPS"

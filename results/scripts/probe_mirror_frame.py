@@ -1,0 +1,119 @@
+"""How well can the MoE's own classifier tell which frame (as is, or mirrored) a robot should be driven in?
+
+Every robot gets one of the six modes (no_fail, LF, LH, LH+RH, RF, RH) and is driven in the *right* frame (RF and RH
+mirrored, by the fault label), routed by its classifier in that frame. At every step the classifier is also run on
+the robot's history in both frames, and each candidate rule of ``faultloco.eval.mirror`` picks a frame from the two
+outputs. Per mode and rule: the share of steps in the right frame (for no_fail and LH+RH either frame is right; the
+share mirrored is reported), and the classifier's accuracy against the true fault in the frame the rule picks.
+
+    python results/scripts/probe_mirror_frame.py --run RUN --num-envs 96 --steps 300 --device cpu \
+        --out results/eval/.../mirror_frame.json task.curriculum.mode=fixed task.curriculum.max_init_level=0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from faultloco.cli.common import (
+    build_env,
+    find_checkpoint,
+    load_policy_checkpoint,
+    load_run,
+    resolve_task_cfg,
+    split_overrides,
+)
+from faultloco.eval.mirror import (
+    FRAME_RULES,
+    MirroredPolicy,
+    PolicyClassView,
+    extend_fault_set,
+    policy_class_names,
+    with_mirror_images,
+)
+from faultloco.eval.rollout import assign_modes
+from faultloco.runners import FaultLocoRunner
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", required=True)
+    p.add_argument("--checkpoint", type=int)
+    p.add_argument("--num-envs", type=int, default=96)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--skip", type=int, default=10, help="first steps after each reset left out")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path)
+    p.add_argument("overrides", nargs="*", metavar="task.key=value")
+    args = p.parse_args(argv)
+    task_ovr, agent_ovr = split_overrides(args.overrides)
+    if agent_ovr:
+        raise SystemExit("task.* overrides only (the agent is the run's)")
+
+    run = load_run(args.run)
+    classes = policy_class_names(run.task_cfg)
+    modes = with_mirror_images(classes)
+    task_cfg = resolve_task_cfg(run.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
+                                               f"env.seed={args.seed}"] + task_ovr)
+    task_cfg, _ = extend_fault_set(task_cfg, classes, modes)
+    torch.manual_seed(args.seed)
+    env = build_env(task_cfg, args.num_envs, args.device)
+    mode_of_env = assign_modes(env, modes)
+    runner = FaultLocoRunner(PolicyClassView(env, len(classes)), run.inference_agent_cfg(), log_dir=None,
+                             device=args.device)
+    load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
+                           env_state=False)
+    policy = runner.get_inference_policy(args.device)
+    policy.eval_routing = "classifier"
+    driver = MirroredPolicy(policy, env, len(classes), "label")
+    mirror, k = driver.mirror, len(classes)
+    everyone = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+    to_env = torch.tensor(driver.mirror_of[:k], device=env.device)
+
+    frame_right = {r: np.zeros(len(modes)) for r in FRAME_RULES}
+    mirrored = {r: np.zeros(len(modes)) for r in FRAME_RULES}
+    correct = {r: np.zeros(len(modes)) for r in FRAME_RULES}
+    steps = np.zeros(len(modes))
+    mode_idx = torch.tensor([modes.index(m) for m in mode_of_env], device=env.device)
+    should_mirror = mode_idx >= k
+    since_reset = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+    obs = env.get_observations()
+    with torch.no_grad():
+        for _ in range(args.steps):
+            p_raw = torch.softmax(policy.fault_logits(obs).float(), -1)
+            p_mir = torch.softmax(policy.fault_logits(mirror.observations(obs, everyone)).float(), -1)
+            keep = since_reset >= args.skip
+            label = obs["fault_class"].long()
+            for rule, fn in FRAME_RULES.items():
+                rows = fn(p_raw, p_mir, driver.side_classes)
+                pred = torch.where(rows, to_env[p_mir.argmax(-1)], p_raw.argmax(-1))
+                either = ~driver.side_modes[mode_idx]
+                right = either | (rows == should_mirror)
+                for name, value in ((frame_right, right), (mirrored, rows), (correct, pred == label)):
+                    np.add.at(name[rule], mode_idx[keep].cpu().numpy(), value[keep].float().cpu().numpy())
+            np.add.at(steps, mode_idx[keep].cpu().numpy(), 1.0)
+            obs, _, dones, _ = env.step(driver(obs))
+            since_reset = torch.where(dones.bool(), torch.zeros_like(since_reset), since_reset + 1)
+
+    frac = lambda a, i: float(a[i] / max(steps[i], 1))  # noqa: E731
+    out = {"run": str(run.path), "num_envs": args.num_envs, "steps": args.steps, "skip": args.skip,
+           "overrides": task_ovr, "modes": modes, "policy_classes": classes, "steps_per_mode": steps.tolist(),
+           "rules": {r: {m: {"frame_right": frac(frame_right[r], i), "mirrored": frac(mirrored[r], i),
+                             "cls_acc": frac(correct[r], i)} for i, m in enumerate(modes)} for r in FRAME_RULES}}
+    text = json.dumps(out, indent=2)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    for r in FRAME_RULES:
+        rows = out["rules"][r].items()
+        print(r, "(frame right, cls acc):", {m: (round(v["frame_right"], 3), round(v["cls_acc"], 3)) for m, v in rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
