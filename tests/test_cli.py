@@ -192,6 +192,13 @@ def test_export_onnx_with_metadata(runs, tmp_path):
     assert meta["decimation"] == 4 and meta["vel_obs_slice"] == [0, 3]
     assert meta["obs_layout"]["policy"][0] == ["base_lin_vel", 0, 3]
     assert json.loads(out.with_suffix(".json").read_text()) == meta
+    mirror = meta["mirror"]
+    assert set(mirror["inputs"]) == {"policy_obs", "estimator_obs"} and mirror["one_sided_classes"] == ["LF", "LH"]
+    for io in list(mirror["inputs"].values()) + [mirror["actions"]]:
+        x = np.random.default_rng(0).normal(size=len(io["perm"]))
+        twice = (x[io["perm"]] * io["sign"])[io["perm"]] * io["sign"]
+        np.testing.assert_allclose(twice, x)  # an involution
+    assert mirror["inputs"]["policy_obs"]["sign"][:3] == [1.0, -1.0, 1.0]  # base_lin_vel: y flips
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     feed = {"policy_obs": np.zeros((1, 216), np.float32), "estimator_obs": np.zeros((1, 240), np.float32),
             "expert_override": np.array([-1], np.int64)}

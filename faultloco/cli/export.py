@@ -70,9 +70,33 @@ def deployment_metadata(env, policy, run, ckpt_path: Path, iteration: int, onnx_
         "vel_obs_slice": list(policy.vel_obs_slice) if getattr(policy, "vel_obs_slice", None) else None,
         "eval_routing": getattr(policy, "eval_routing", None),
         "eval_velocity_input": getattr(policy, "eval_velocity_input", None),
+        "mirror": mirror_metadata(env, [g for g in ("policy", "estimator") if g in layouts]),
         "versions": versions(),
     }
     return meta
+
+
+def mirror_metadata(env, groups: list[str]) -> dict:
+    """The left-right mirror of the graph's inputs and outputs, for driving RF/RH faults through LF/LH
+    (``faultloco.envs.symmetry``; ``faultloco-play --mirror`` does the same in simulation)."""
+    from faultloco.envs.symmetry import ObservationMirror, class_mirror, joint_mirror
+
+    names = env.fault_class_names
+    try:
+        mirror = ObservationMirror(env.observations, list(range(len(names))), "cpu")
+    except ValueError as e:  # a custom observation term without a mirror: export without one
+        return {"unavailable": str(e)}
+    twins = class_mirror(names)
+    perm, sign = joint_mirror(angular=True)
+    return {
+        "how": "x_m = x[perm] * sign for each input, and actions = a_m[perm] * sign for the output; a fault class "
+               "listed in one_sided_classes seen in the mirror is its mirror image (LF <-> RF, LH <-> RH)",
+        "rule": "with the classifier: mirror when the softmax of fault_logits, summed over one_sided_classes, is "
+                "higher for the mirrored inputs than for the inputs as they are",
+        "inputs": {f"{g}_obs": dict(zip(("perm", "sign"), mirror.columns(g))) for g in groups},
+        "actions": {"perm": perm, "sign": sign},
+        "one_sided_classes": [n for n, t in zip(names, twins) if t != names.index(n)],
+    }
 
 
 def write_onnx_metadata(path: Path, meta: dict) -> None:

@@ -166,6 +166,11 @@ class ObservationMirror:
         perm, sign = joint_mirror(angular=True)
         self._actions = (torch.tensor(perm, device=self.device), torch.tensor(sign, device=self.device))
 
+    def columns(self, group: str) -> SignedPerm:
+        """The signed column permutation of a vector group (for controllers that mirror outside torch)."""
+        perm, sign = self._cols[group]
+        return perm.tolist(), sign.tolist()
+
     def observations(self, obs: TensorDict, mask: torch.Tensor) -> TensorDict:
         """``obs`` with the rows in ``mask`` (bool [N]) replaced by their mirror images."""
         out = {}
