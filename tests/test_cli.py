@@ -32,6 +32,19 @@ def _train(log_dir: Path, agent: str, *extra: str) -> Path:
     return run
 
 
+def _load_script(name: str, monkeypatch):
+    """A results/scripts/ module, imported the way ``python results/scripts/<name>.py`` would (its folder on the
+    path, for the scripts' shared probe_common)."""
+    import importlib.util
+
+    folder = Path(__file__).parents[1] / "results" / "scripts"
+    monkeypatch.syspath_prepend(str(folder))
+    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _snapshot(root: Path) -> dict[str, tuple[int, float]]:
     return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
 
@@ -475,15 +488,10 @@ def test_refine_bad_inputs_change_nothing(runs, tmp_path, capsys):
     assert _snapshot(root) == before and _snapshot(tmp_path) == here
 
 
-def test_probe_routing_shortcut_writes_the_grid(runs, tmp_path):
+def test_probe_routing_shortcut_writes_the_grid(runs, tmp_path, monkeypatch):
     """results/scripts/probe_routing_shortcut.py: every (fault, forced expert) pair gets robots, and each cell's
     predicted-class shares sum to 1."""
-    import importlib.util
-
-    script = Path(__file__).parents[1] / "results" / "scripts" / "probe_routing_shortcut.py"
-    spec = importlib.util.spec_from_file_location("probe_routing_shortcut", script)
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = _load_script("probe_routing_shortcut", monkeypatch)
     out = tmp_path / "probe.json"
     assert probe.main(["--run", str(runs["moe"]), "--num-envs", "16", "--steps", "6", "--skip", "0",
                        "--out", str(out)]) == 0
@@ -497,17 +505,12 @@ def test_probe_routing_shortcut_writes_the_grid(runs, tmp_path):
         probe.main(["--run", str(runs["moe"]), "--num-envs", "8", "--steps", "2"])
 
 
-def test_probe_mirror_frame_scores_every_rule(runs, tmp_path):
+def test_probe_mirror_frame_scores_every_rule(runs, tmp_path, monkeypatch):
     """results/scripts/probe_mirror_frame.py: all six modes get robots; every rule's shares are in [0, 1]; for the
     side-free modes any frame is right."""
-    import importlib.util
-
     from faultloco.eval.mirror import FRAME_RULES
 
-    script = Path(__file__).parents[1] / "results" / "scripts" / "probe_mirror_frame.py"
-    spec = importlib.util.spec_from_file_location("probe_mirror_frame", script)
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = _load_script("probe_mirror_frame", monkeypatch)
     out = tmp_path / "frame.json"
     assert probe.main(["--run", str(runs["moe"]), "--num-envs", "6", "--steps", "4", "--skip", "0",
                        "--out", str(out)]) == 0

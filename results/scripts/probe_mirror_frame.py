@@ -12,21 +12,12 @@ share mirrored is reported), and the classifier's accuracy against the true faul
 
 from __future__ import annotations
 
-import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from faultloco.cli.common import (
-    build_env,
-    find_checkpoint,
-    load_policy_checkpoint,
-    load_run,
-    resolve_task_cfg,
-    split_overrides,
-)
+from faultloco.cli.common import build_env
 from faultloco.eval.mirror import (
     FRAME_RULES,
     MirroredPolicy,
@@ -36,39 +27,18 @@ from faultloco.eval.mirror import (
     with_mirror_images,
 )
 from faultloco.eval.rollout import assign_modes
-from faultloco.runners import FaultLocoRunner
+from probe_common import parse_probe_args, probe_policy, probe_task_cfg
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True)
-    p.add_argument("--checkpoint", type=int)
-    p.add_argument("--num-envs", type=int, default=96)
-    p.add_argument("--steps", type=int, default=300)
-    p.add_argument("--skip", type=int, default=10, help="first steps after each reset left out")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path)
-    p.add_argument("overrides", nargs="*", metavar="task.key=value")
-    args = p.parse_args(argv)
-    task_ovr, agent_ovr = split_overrides(args.overrides)
-    if agent_ovr:
-        raise SystemExit("task.* overrides only (the agent is the run's)")
-
-    run = load_run(args.run)
+    args = parse_probe_args(__doc__, argv, num_envs=96, steps=300)
+    run = args.run_info
     classes = policy_class_names(run.task_cfg)
     modes = with_mirror_images(classes)
-    task_cfg = resolve_task_cfg(run.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
-                                               f"env.seed={args.seed}"] + task_ovr)
-    task_cfg, _ = extend_fault_set(task_cfg, classes, modes)
-    torch.manual_seed(args.seed)
+    task_cfg, _ = extend_fault_set(probe_task_cfg(args), classes, modes)
     env = build_env(task_cfg, args.num_envs, args.device)
     mode_of_env = assign_modes(env, modes)
-    runner = FaultLocoRunner(PolicyClassView(env, len(classes)), run.inference_agent_cfg(), log_dir=None,
-                             device=args.device)
-    load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
-                           env_state=False)
-    policy = runner.get_inference_policy(args.device)
+    policy = probe_policy(PolicyClassView(env, len(classes)), args)
     policy.eval_routing = "classifier"
     driver = MirroredPolicy(policy, env, len(classes), "label")
     mirror, k = driver.mirror, len(classes)
@@ -102,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
 
     frac = lambda a, i: float(a[i] / max(steps[i], 1))  # noqa: E731
     out = {"run": str(run.path), "num_envs": args.num_envs, "steps": args.steps, "skip": args.skip,
-           "overrides": task_ovr, "modes": modes, "policy_classes": classes, "steps_per_mode": steps.tolist(),
+           "overrides": args.task_overrides, "modes": modes, "policy_classes": classes, "steps_per_mode": steps.tolist(),
            "rules": {r: {m: {"frame_right": frac(frame_right[r], i), "mirrored": frac(mirrored[r], i),
                              "cls_acc": frac(correct[r], i)} for i, m in enumerate(modes)} for r in FRAME_RULES}}
     text = json.dumps(out, indent=2)

@@ -13,56 +13,27 @@ locks in once it routes itself.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from faultloco.cli.common import (
-    build_env,
-    find_checkpoint,
-    load_policy_checkpoint,
-    load_run,
-    resolve_task_cfg,
-    split_overrides,
-)
+from faultloco.cli.common import build_env
 from faultloco.eval.rollout import assign_modes
-from faultloco.runners import FaultLocoRunner
+from probe_common import parse_probe_args, probe_policy, probe_task_cfg
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True)
-    p.add_argument("--checkpoint", type=int)
-    p.add_argument("--num-envs", type=int, default=128)
-    p.add_argument("--steps", type=int, default=150)
-    p.add_argument("--skip", type=int, default=10, help="first steps after each reset left out")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path)
-    p.add_argument("overrides", nargs="*", metavar="task.key=value")
-    args = p.parse_args(argv)
-    task_ovr, agent_ovr = split_overrides(args.overrides)
-    if agent_ovr:
-        raise SystemExit("task.* overrides only (the agent is the run's)")
-
-    run = load_run(args.run)
-    task_cfg = resolve_task_cfg(run.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
-                                               f"env.seed={args.seed}"] + task_ovr)
-    torch.manual_seed(args.seed)
-    env = build_env(task_cfg, args.num_envs, args.device)
+    args = parse_probe_args(__doc__, argv, num_envs=128, steps=150)
+    run = args.run_info
+    env = build_env(probe_task_cfg(args), args.num_envs, args.device)
     modes = list(env.fault_class_names)
     m = len(modes)
     if args.num_envs % (m * m):
         raise SystemExit(f"--num-envs must be a multiple of {m * m} (every fault x expert pair)")
     assign_modes(env, modes)  # env n: fault n % m
-    runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
-    load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
-                           env_state=False)
-    policy = runner.get_inference_policy(args.device)
+    policy = probe_policy(env, args)
     policy.eval_routing, policy.eval_velocity_input = "label", "true"
     n = env.num_envs
     fault = torch.arange(n) % m

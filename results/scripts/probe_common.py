@@ -1,0 +1,48 @@
+"""What the probe scripts share: their arguments, the evaluation task of a run, and its inference policy."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from faultloco.cli.common import find_checkpoint, load_policy_checkpoint, load_run, resolve_task_cfg, split_overrides
+from faultloco.runners import FaultLocoRunner
+
+
+def parse_probe_args(doc: str, argv: list[str] | None, num_envs: int, steps: int) -> argparse.Namespace:
+    """--run, --checkpoint, --num-envs, --steps, --skip, --device, --seed, --out and task.* overrides
+    (``args.task_overrides``); an agent override is an error."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument("--run", required=True)
+    p.add_argument("--checkpoint", type=int)
+    p.add_argument("--num-envs", type=int, default=num_envs)
+    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--skip", type=int, default=10, help="first steps after each reset left out")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path)
+    p.add_argument("overrides", nargs="*", metavar="task.key=value")
+    args = p.parse_args(argv)
+    args.task_overrides, agent_ovr = split_overrides(args.overrides)
+    if agent_ovr:
+        raise SystemExit("task.* overrides only (the agent is the run's)")
+    args.run_info = load_run(args.run)
+    return args
+
+
+def probe_task_cfg(args: argparse.Namespace) -> dict:
+    """The run's task with fixed per-env patterns, faults from reset and the probe's seed (torch seeded too)."""
+    torch.manual_seed(args.seed)
+    return resolve_task_cfg(args.run_info.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
+                                                     f"env.seed={args.seed}"] + args.task_overrides)
+
+
+def probe_policy(env, args: argparse.Namespace):
+    """The run's inference policy (its checkpoint loaded) on ``env``."""
+    run = args.run_info
+    runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
+    load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
+                           env_state=False)
+    return runner.get_inference_policy(args.device)
