@@ -66,7 +66,7 @@ def test_label_frame_mirrors_the_classes_the_policy_lacks(env6, rough_env):
 
 
 def test_classifier_frame_follows_the_more_confident_frame(env6, rough_env):
-    wrapped = MirroredPolicy(_Probe(), env6, 4, "classifier")
+    wrapped = MirroredPolicy(_Probe(), env6, 4, "classifier", rule="side")
     obs = _obs(rough_env, [1, 4, 1, 4, 0, 0], [0.5, -0.5, 0.5, -0.5, 0.0, -0.5])
     assert wrapped.mirrored_rows(obs).tolist() == [False, True, False, True, False, True]
     pred = wrapped.fault_logits(obs).argmax(-1)
@@ -76,14 +76,17 @@ def test_classifier_frame_follows_the_more_confident_frame(env6, rough_env):
 
 def test_frame_rules_differ_where_the_mirror_is_sure_of_a_side_free_class():
     """An LF robot seen in the mirror looks like an RF robot, which the classifier never saw; if it calls that
-    LH+RH with confidence, the confidence rule mirrors the robot, the side rule keeps it as it is."""
+    LH+RH with confidence, the confidence rule mirrors the robot, the side rule keeps it as it is; the margin keeps
+    a healthy robot from flipping frames on a small difference."""
     from faultloco.eval.mirror import FRAME_RULES
 
     side = torch.tensor([0.0, 1.0, 1.0, 0.0])  # no_fail, LF, LH, LH+RH
-    p_raw = torch.tensor([[0.1, 0.8, 0.05, 0.05], [0.1, 0.1, 0.1, 0.7]])
-    p_mir = torch.tensor([[0.0, 0.02, 0.02, 0.96], [0.1, 0.8, 0.05, 0.05]])
-    assert FRAME_RULES["confidence"](p_raw, p_mir, side).tolist() == [True, True]
-    assert FRAME_RULES["side"](p_raw, p_mir, side).tolist() == [False, True]
+    # an LF robot; an RF robot; a healthy robot whose one-sided share is a little higher in the mirror
+    p_raw = torch.tensor([[0.1, 0.8, 0.05, 0.05], [0.1, 0.1, 0.1, 0.7], [0.95, 0.02, 0.01, 0.02]])
+    p_mir = torch.tensor([[0.0, 0.02, 0.02, 0.96], [0.1, 0.8, 0.05, 0.05], [0.9, 0.05, 0.03, 0.02]])
+    assert FRAME_RULES["confidence"](p_raw, p_mir, side).tolist() == [True, True, False]
+    assert FRAME_RULES["side"](p_raw, p_mir, side).tolist() == [False, True, True]
+    assert FRAME_RULES["side_margin"](p_raw, p_mir, side).tolist() == [False, True, False]
 
 
 def test_classifier_frame_needs_a_classifier(env6):

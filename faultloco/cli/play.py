@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drive --faults modes the policy never trained on (RF, RH) through the left-right mirror of "
                         "their trained twin (LF, LH): label = mirror robots by their true fault; classifier = by the "
                         "MoE classifier's confidence in either frame (policies without a classifier use label)")
+    p.add_argument("--mirror-rule", choices=["confidence", "side", "side_margin"], default="side_margin",
+                   help="--mirror classifier: how the two frames' class probabilities pick one "
+                        "(faultloco.eval.mirror.FRAME_RULES)")
     p.add_argument("--eval-noise", choices=["on", "off"], default="on", help="observation and action noise")
     p.add_argument("--detect-k", type=int, default=5, help="steps the correct class must persist to count")
     p.add_argument("--device", help="cuda:0 | cpu (default: cuda:0 if available)")
@@ -220,7 +223,7 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
         if mirror_frame == "classifier" and routing != "classifier":
             raise CLIError("--mirror classifier needs the MoE routed by its classifier (--routing classifier): "
                            "label routing would read the robots' unmirrored fault labels")
-        policy = MirroredPolicy(policy, env, len(policy_classes), mirror_frame)
+        policy = MirroredPolicy(policy, env, len(policy_classes), mirror_frame, args.mirror_rule)
     video_envs = []
     if args.video:
         video_envs = args.video_envs or [mode_of_env.index(m) for m in modes]
@@ -244,7 +247,8 @@ def evaluate_run(entry: dict, args: argparse.Namespace) -> dict:
     }
     if mirror_frame is not None:
         as_is, mirrored = policy.frame_counts.tolist()
-        result["mirror"] = {"frame": mirror_frame, "policy_classes": policy_classes,
+        result["mirror"] = {"frame": mirror_frame, "rule": args.mirror_rule if mirror_frame == "classifier" else None,
+                            "policy_classes": policy_classes,
                             "mirrored_share": mirrored / max(as_is + mirrored, 1)}
     clips = {}
     if video_envs:

@@ -7,8 +7,9 @@ in the mirror (the *frame*) is decided per step:
 - ``label``: by the true fault (the oracle setting, like routing by the fault label): a robot whose fault class is
   not one the policy knows but whose mirror image is;
 - ``classifier``: by the MoE's own fault classifier, run on the robot's history both as it is and mirrored
-  (deployment: no fault label needed). ``FRAME_RULES`` turns the two outputs into a frame; the default, ``side``,
-  mirrors where the one-sided classes (LF, LH) are more probable in the mirror.
+  (deployment: no fault label needed). ``FRAME_RULES`` turns the two outputs into a frame; the default,
+  ``side_margin``, mirrors where the one-sided classes (LF, LH) are more probable in the mirror by a margin of 0.5
+  (``results/scripts/probe_mirror_frame.py`` compares the rules).
 
 The evaluation env holds the policy's own fault classes first, then the mirror-only modes (``extend_fault_set``),
 so class labels and the classifier's outputs keep their meaning; ``PolicyClassView`` shows the runner only the
@@ -39,8 +40,14 @@ def _by_side(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor) -> to
     return (p_mir * side).sum(-1) > (p_raw * side).sum(-1)
 
 
+def _by_side_margin(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor, margin: float = 0.5) -> torch.Tensor:
+    """``side`` with a margin: mirror only where the one-sided classes are clearly more probable in the mirror, so a
+    healthy or LH+RH robot (no one-sided class in either frame) stays as it is instead of flipping frames."""
+    return (p_mir * side).sum(-1) > (p_raw * side).sum(-1) + margin
+
+
 # classifier-frame rules: (class probabilities as is [N, K], mirrored [N, K], one-sided classes [K]) -> mirror [N]
-FRAME_RULES = {"confidence": _by_confidence, "side": _by_side}
+FRAME_RULES = {"confidence": _by_confidence, "side": _by_side, "side_margin": _by_side_margin}
 
 
 def policy_class_names(task_cfg: dict) -> list[str]:
@@ -120,7 +127,7 @@ class MirroredPolicy:
     robot's "LF" is its "RF"), so accuracy is measured against the robot's true fault.
     """
 
-    def __init__(self, policy, env, num_policy_classes: int, frame: str, rule: str = "side") -> None:
+    def __init__(self, policy, env, num_policy_classes: int, frame: str, rule: str = "side_margin") -> None:
         if frame not in FRAMES[1:]:
             raise ValueError(f"mirror frame must be one of {FRAMES[1:]}, got {frame!r}")
         if rule not in FRAME_RULES:

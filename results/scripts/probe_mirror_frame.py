@@ -4,7 +4,9 @@ Every robot gets one of the six modes (no_fail, LF, LH, LH+RH, RF, RH) and is dr
 mirrored, by the fault label), routed by its classifier in that frame. At every step the classifier is also run on
 the robot's history in both frames, and each candidate rule of ``faultloco.eval.mirror`` picks a frame from the two
 outputs. Per mode and rule: the share of steps in the right frame (for no_fail and LH+RH either frame is right; the
-share mirrored is reported), and the classifier's accuracy against the true fault in the frame the rule picks.
+share mirrored is reported), the share of steps on which the rule changes a robot's frame (a policy that is not
+exactly mirror-symmetric acts a little differently in each frame), and the classifier's accuracy against the true
+fault in the frame the rule picks.
 
     python results/scripts/probe_mirror_frame.py --run RUN --num-envs 96 --steps 300 --device cpu \
         --out results/eval/.../mirror_frame.json task.curriculum.mode=fixed task.curriculum.max_init_level=0
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     frame_right = {r: np.zeros(len(modes)) for r in FRAME_RULES}
     mirrored = {r: np.zeros(len(modes)) for r in FRAME_RULES}
     correct = {r: np.zeros(len(modes)) for r in FRAME_RULES}
+    flips = {r: np.zeros(len(modes)) for r in FRAME_RULES}
+    previous = {r: None for r in FRAME_RULES}
     steps = np.zeros(len(modes))
     mode_idx = torch.tensor([modes.index(m) for m in mode_of_env], device=env.device)
     should_mirror = mode_idx >= k
@@ -64,7 +68,9 @@ def main(argv: list[str] | None = None) -> int:
                 pred = torch.where(rows, to_env[p_mir.argmax(-1)], p_raw.argmax(-1))
                 either = ~driver.side_modes[mode_idx]
                 right = either | (rows == should_mirror)
-                for name, value in ((frame_right, right), (mirrored, rows), (correct, pred == label)):
+                flip = rows != (rows if previous[rule] is None else previous[rule])
+                previous[rule] = rows
+                for name, value in ((frame_right, right), (mirrored, rows), (correct, pred == label), (flips, flip)):
                     np.add.at(name[rule], mode_idx[keep].cpu().numpy(), value[keep].float().cpu().numpy())
             np.add.at(steps, mode_idx[keep].cpu().numpy(), 1.0)
             obs, _, dones, _ = env.step(driver(obs))
@@ -74,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {"run": str(run.path), "num_envs": args.num_envs, "steps": args.steps, "skip": args.skip,
            "overrides": args.task_overrides, "modes": modes, "policy_classes": classes, "steps_per_mode": steps.tolist(),
            "rules": {r: {m: {"frame_right": frac(frame_right[r], i), "mirrored": frac(mirrored[r], i),
-                             "cls_acc": frac(correct[r], i)} for i, m in enumerate(modes)} for r in FRAME_RULES}}
+                             "cls_acc": frac(correct[r], i), "flips": frac(flips[r], i)}
+                         for i, m in enumerate(modes)} for r in FRAME_RULES}}
     text = json.dumps(out, indent=2)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
