@@ -187,7 +187,7 @@ def test_play_mirror_adds_the_right_side_modes(runs):
         assert r["fault_set"] == ["no_fail", "LF", "LH", "LH+RH", "RF", "RH"]
         assert r["mirror"]["policy_classes"] == ["no_fail", "LF", "LH", "LH+RH"]
     assert moe["mirror"]["frame"] == "classifier" and mlp["mirror"]["frame"] == "label"
-    assert moe["mirror"]["rule"] == "side_margin" and mlp["mirror"]["rule"] is None
+    assert moe["mirror"]["rule"] == "side_gate" and mlp["mirror"]["rule"] is None
     assert mlp["mirror"]["mirrored_share"] == pytest.approx(2 / 6)
     assert 0.0 <= moe["modes"]["RF"]["classification_accuracy"] <= 1.0
 

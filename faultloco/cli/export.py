@@ -92,7 +92,8 @@ def mirror_metadata(env, groups: list[str]) -> dict:
         "how": "x_m = x[perm] * sign for each input, and actions = a_m[perm] * sign for the output; a fault class "
                "listed in one_sided_classes seen in the mirror is its mirror image (LF <-> RF, LH <-> RH)",
         "rule": "with the classifier: mirror when the softmax of fault_logits, summed over one_sided_classes, is "
-                "higher for the mirrored inputs than for the inputs as they are",
+                "higher for the mirrored inputs than for the inputs as they are, and above 0.5 (faultloco-play "
+                "--mirror-rule side_gate)",
         "inputs": {f"{g}_obs": dict(zip(("perm", "sign"), mirror.columns(g))) for g in groups},
         "actions": {"perm": perm, "sign": sign},
         "one_sided_classes": [n for n, t in zip(names, twins) if t != names.index(n)],

@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drive --faults modes the policy never trained on (RF, RH) through the left-right mirror of "
                         "their trained twin (LF, LH): label = mirror robots by their true fault; classifier = by the "
                         "MoE classifier's confidence in either frame (policies without a classifier use label)")
-    p.add_argument("--mirror-rule", choices=["confidence", "side", "side_margin"], default="side_margin",
+    p.add_argument("--mirror-rule", choices=["confidence", "side", "side_margin", "side_gate"], default="side_gate",
                    help="--mirror classifier: how the two frames' class probabilities pick one "
                         "(faultloco.eval.mirror.FRAME_RULES)")
     p.add_argument("--eval-noise", choices=["on", "off"], default="on", help="observation and action noise")

@@ -229,5 +229,5 @@ def mirror_augmentation(env, obs: TensorDict | None = None, actions: torch.Tenso
     return out_obs, out_act
 
 
-__all__ = ["mirror_augmentation", "MIRROR_LEG", "TERM_MIRRORS", "ObservationMirror", "class_mirror", "grid_mirror", "joint_mirror",
-           "leg_mirror", "mirror_pattern_name"]
+__all__ = ["MIRROR_LEG", "TERM_MIRRORS", "ObservationMirror", "class_mirror", "grid_mirror", "joint_mirror",
+           "leg_mirror", "mirror_augmentation", "mirror_pattern_name"]

@@ -8,8 +8,8 @@ in the mirror (the *frame*) is decided per step:
   not one the policy knows but whose mirror image is;
 - ``classifier``: by the MoE's own fault classifier, run on the robot's history both as it is and mirrored
   (deployment: no fault label needed). ``FRAME_RULES`` turns the two outputs into a frame; the default,
-  ``side_margin``, mirrors where the one-sided classes (LF, LH) are more probable in the mirror by a margin of 0.5
-  (``results/scripts/probe_mirror_frame.py`` compares the rules).
+  ``side_gate``, mirrors where the one-sided classes (LF, LH) are more probable in the mirror and exceed 0.5 there
+  (``results/scripts/probe_mirror_frame.py`` compares the rules; ``docs/results.md``, eleventh session).
 
 The evaluation env holds the policy's own fault classes first, then the mirror-only modes (``extend_fault_set``),
 so class labels and the classifier's outputs keep their meaning; ``PolicyClassView`` shows the runner only the
@@ -35,7 +35,7 @@ def _by_confidence(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor)
 
 
 def _by_side(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
-    """Mirror where the one-sided classes (LF, LH: those whose mirror image is not a class) are more probable in
+    """Mirror where the one-sided classes (LF, LH: those whose mirror image is another fault) are more probable in
     the mirror: the frame in which the robot looks like a trained one-sided fault."""
     return (p_mir * side).sum(-1) > (p_raw * side).sum(-1)
 
@@ -46,8 +46,16 @@ def _by_side_margin(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor
     return (p_mir * side).sum(-1) > (p_raw * side).sum(-1) + margin
 
 
+def _by_side_gate(p_raw: torch.Tensor, p_mir: torch.Tensor, side: torch.Tensor, gate: float = 0.5) -> torch.Tensor:
+    """``side``, where the mirror also makes a one-sided class likely (> ``gate``): a healthy or LH+RH robot, which
+    looks one-sided in neither frame, stays as it is; an RF robot is mirrored as soon as its mirror looks like LF."""
+    side_mir = (p_mir * side).sum(-1)
+    return (side_mir > (p_raw * side).sum(-1)) & (side_mir > gate)
+
+
 # classifier-frame rules: (class probabilities as is [N, K], mirrored [N, K], one-sided classes [K]) -> mirror [N]
-FRAME_RULES = {"confidence": _by_confidence, "side": _by_side, "side_margin": _by_side_margin}
+FRAME_RULES = {"confidence": _by_confidence, "side": _by_side, "side_margin": _by_side_margin,
+               "side_gate": _by_side_gate}
 
 
 def policy_class_names(task_cfg: dict) -> list[str]:
@@ -127,7 +135,7 @@ class MirroredPolicy:
     robot's "LF" is its "RF"), so accuracy is measured against the robot's true fault.
     """
 
-    def __init__(self, policy, env, num_policy_classes: int, frame: str, rule: str = "side_margin") -> None:
+    def __init__(self, policy, env, num_policy_classes: int, frame: str, rule: str = "side_gate") -> None:
         if frame not in FRAMES[1:]:
             raise ValueError(f"mirror frame must be one of {FRAMES[1:]}, got {frame!r}")
         if rule not in FRAME_RULES:
@@ -143,8 +151,10 @@ class MirroredPolicy:
         dev = env.device
         # the label frame: a class the policy lacks, whose mirror it has
         self._needs_mirror = torch.tensor([c >= num_policy_classes for c in range(len(names))], device=dev)
-        self._policy_to_env = torch.tensor(
-            [self.mirror_of[k] for k in range(num_policy_classes)], dtype=torch.long, device=dev)
+        # policy class k of a mirrored robot is env class mirror_of[k] (where that class exists)
+        twins = [(k, self.mirror_of[k]) for k in range(num_policy_classes) if self.mirror_of[k] >= 0]
+        self._twin_src = torch.tensor([k for k, _ in twins], dtype=torch.long, device=dev)
+        self._twin_dst = torch.tensor([m for _, m in twins], dtype=torch.long, device=dev)
         self.num_env_classes = len(names)
         # one-sided classes: their mirror image is another class (or none); no_fail and LH+RH are their own
         self.side_modes = torch.tensor([m != c for c, m in enumerate(self.mirror_of)], device=dev)
@@ -170,9 +180,8 @@ class MirroredPolicy:
         out = torch.full((logits.shape[0], self.num_env_classes), float("-inf"), device=logits.device,
                          dtype=logits.dtype)
         out[:, : self.num_policy_classes] = logits
-        valid = self._policy_to_env >= 0
         mirrored = torch.full_like(out, float("-inf"))
-        mirrored[:, self._policy_to_env[valid]] = logits[:, valid]
+        mirrored[:, self._twin_dst] = logits[:, self._twin_src]
         return torch.where(rows[:, None], mirrored, out)
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:

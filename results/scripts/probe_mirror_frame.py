@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
 
     frac = lambda a, i: float(a[i] / max(steps[i], 1))  # noqa: E731
     out = {"run": str(run.path), "num_envs": args.num_envs, "steps": args.steps, "skip": args.skip,
-           "overrides": args.task_overrides, "modes": modes, "policy_classes": classes, "steps_per_mode": steps.tolist(),
+           "overrides": args.task_overrides, "modes": modes, "policy_classes": classes,
+           "steps_per_mode": steps.tolist(),
            "rules": {r: {m: {"frame_right": frac(frame_right[r], i), "mirrored": frac(mirrored[r], i),
                              "cls_acc": frac(correct[r], i), "flips": frac(flips[r], i)}
                          for i, m in enumerate(modes)} for r in FRAME_RULES}}
