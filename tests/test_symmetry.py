@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from faultloco.envs.math import quat_rotate_inverse
-from faultloco.envs.observations import OBS_TERMS, ObservationManager, height_scan_points, obs_term
+from faultloco.envs.observations import OBS_TERMS, ObservationManager, height_scan_points, obs_term, pose_scan_points
 from faultloco.envs.robot import JOINT_NAMES_TYPE_MAJOR, LEGS
 from faultloco.envs.state import StepState
 from faultloco.envs.symmetry import (
@@ -153,8 +153,6 @@ def _mirror_state(s: StepState) -> StepState:
         setattr(t, name, getattr(s, name)[:, legs])
     t.foot_pos_w = s.foot_pos_w[:, legs] * vec
     t.height_scan_h = s.height_scan_h[:, grid_mirror(height_scan_points())[0]]
-    from faultloco.envs.observations import pose_scan_points
-
     t.pose_scan_h = s.pose_scan_h[:, grid_mirror(pose_scan_points())[0]]
     return t
 
