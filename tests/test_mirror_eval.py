@@ -63,15 +63,22 @@ def test_label_frame_mirrors_the_classes_the_policy_lacks(env6, rough_env):
     # the mirrored robots' actions are mirrored back: every robot receives its own joint positions again
     torch.testing.assert_close(actions, obs["critic"][:, JOINT_POS])
     assert wrapped.frame_counts.tolist() == [4, 2]
+    wrapped(obs)  # the same observation again: the frame is decided once, the policy runs again
+    assert wrapped.frame_counts.tolist() == [8, 4] and len(probe.seen) == 2
 
 
 def test_classifier_frame_follows_the_more_confident_frame(env6, rough_env):
     wrapped = MirroredPolicy(_Probe(), env6, 4, "classifier", rule="side")
+    calls = []
+    inner = wrapped.policy.fault_logits
+    wrapped.policy.fault_logits = lambda o: calls.append(1) or inner(o)
     obs = _obs(rough_env, [1, 4, 1, 4, 0, 0], [0.5, -0.5, 0.5, -0.5, 0.0, -0.5])
     assert wrapped.mirrored_rows(obs).tolist() == [False, True, False, True, False, True]
     pred = wrapped.fault_logits(obs).argmax(-1)
     assert pred.tolist()[:4] == [1, 4, 1, 4]  # "LF" seen in the mirror is the robot's RF
     assert wrapped.fault_logits(obs).shape == (6, 6)
+    wrapped(obs)
+    assert len(calls) == 2  # one classifier pass per frame serves the frame, the logits and the actions
 
 
 def test_frame_rules_differ_where_the_mirror_is_sure_of_a_side_free_class():

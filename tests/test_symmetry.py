@@ -190,11 +190,11 @@ def test_observation_mirror_matches_the_mirrored_state(rough_env):
     for s in states[:-1]:
         mgr_m.compute(_mirror_state(s))
     obs_m = mgr_m.compute(_mirror_state(states[-1]))
-    everyone = torch.ones(4, dtype=torch.bool)
-    mirrored = mirror.observations(obs, everyone)
+    mirrored = mirror.observations(obs)  # every row
+    torch.testing.assert_close(mirrored["critic"], mirror.observations(obs, torch.ones(4, dtype=torch.bool))["critic"])
     for key in obs.keys():
         torch.testing.assert_close(mirrored[key], obs_m[key], msg=key)
-        torch.testing.assert_close(mirror.observations(mirrored, everyone)[key], obs[key])
+        torch.testing.assert_close(mirror.observations(mirrored)[key], obs[key])
     assert not torch.equal(mirrored["policy"], obs["policy"])
     some = torch.tensor([True, False, False, True])
     part = mirror.observations(obs, some)

@@ -466,6 +466,10 @@ class ObservationManager:
                     start += d
         return rows
 
+    def term_params(self, name: str) -> dict:
+        """The configured kwargs of a term (empty if none)."""
+        return dict(self._params.get(name, {}))
+
     def height_scan_points(self) -> torch.Tensor:
         """The heightmap grid [M, 2] (base-yaw frame) the env must sample `height_scan_h` on."""
         return height_scan_points(self.height_scan_size, self.height_scan_resolution).to(self.device)

@@ -22,6 +22,7 @@ mirror of the real one to within those differences.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 
 import torch
@@ -149,7 +150,7 @@ class ObservationMirror:
                         f"observation term {term!r} (group {name!r}) has no left-right mirror; register one in "
                         f"faultloco.envs.symmetry.TERM_MIRRORS (known: {sorted(TERM_MIRRORS)})"
                     )
-                p, s = TERM_MIRRORS[term](stop - start, {**ctx, "params": manager._params.get(term, {})})
+                p, s = TERM_MIRRORS[term](stop - start, {**ctx, "params": manager.term_params(term)})
                 if len(p) != stop - start:
                     raise ValueError(f"mirror of {term!r} has {len(p)} columns but the term has {stop - start}")
                 perm += [start + i for i in p]
@@ -171,8 +172,8 @@ class ObservationMirror:
         perm, sign = self._cols[group]
         return perm.tolist(), sign.tolist()
 
-    def observations(self, obs: TensorDict, mask: torch.Tensor) -> TensorDict:
-        """``obs`` with the rows in ``mask`` (bool [N]) replaced by their mirror images."""
+    def observations(self, obs: TensorDict, mask: torch.Tensor | None = None) -> TensorDict:
+        """``obs`` with the rows in ``mask`` (bool [N]; None = every row) replaced by their mirror images."""
         out = {}
         for key in obs.keys():
             x = obs[key]
@@ -181,20 +182,23 @@ class ObservationMirror:
                 continue
             if key in self._labels:
                 y = self.class_map[x.long()].to(x.dtype) if self._labels[key] == "fault_class" else x
-                m = mask.reshape(mask.shape + (1,) * (x.dim() - 1))
             elif key in self._cols:
                 perm, sign = self._cols[key]
                 y = x[:, perm] * sign.to(x.dtype)
-                m = mask[:, None]
             else:
                 raise KeyError(f"observation group {key!r} is not in the env's layout")
-            out[key] = torch.where(m, y, x)
+            out[key] = y if mask is None else torch.where(mask.reshape(mask.shape + (1,) * (x.dim() - 1)), y, x)
         return TensorDict(out, batch_size=obs.batch_size, device=obs.device)
 
-    def actions(self, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Actions [N, 12] with the rows in ``mask`` mirrored (the policy's mirrored-frame action -> the robot's)."""
+    def actions(self, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Actions [N, 12] with the rows in ``mask`` (None = every row) mirrored (the policy's mirrored-frame
+        action -> the robot's)."""
         perm, sign = self._actions
-        return torch.where(mask[:, None], actions[:, perm] * sign.to(actions.dtype), actions)
+        mirrored = actions[:, perm] * sign.to(actions.dtype)
+        return mirrored if mask is None else torch.where(mask[:, None], mirrored, actions)
+
+
+_AUGMENTATION_MIRRORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # env -> its ObservationMirror
 
 
 def mirror_augmentation(env, obs: TensorDict | None = None, actions: torch.Tensor | None = None):
@@ -205,7 +209,7 @@ def mirror_augmentation(env, obs: TensorDict | None = None, actions: torch.Tenso
     so the fault set must hold every class's mirror image (``faults.set=mirrored``); a set that does not is an
     error naming what is missing.
     """
-    mirror = getattr(env, "_faultloco_mirror", None)
+    mirror = _AUGMENTATION_MIRRORS.get(env)
     if mirror is None:
         from faultloco.modules.moe import RECORD_EXPERT_KEY, RECORD_VEL_KEY
 
@@ -218,16 +222,10 @@ def mirror_augmentation(env, obs: TensorDict | None = None, actions: torch.Tenso
         vec = (list(range(3)), VECTOR)
         mirror = ObservationMirror(env.observations, class_map, env.device,
                                    extra={RECORD_EXPERT_KEY: None, RECORD_VEL_KEY: vec})
-        env._faultloco_mirror = mirror
-    out_obs = out_act = None
-    if obs is not None:
-        everyone = torch.ones(obs.batch_size[0], dtype=torch.bool, device=obs.device)
-        out_obs = torch.cat([obs, mirror.observations(obs, everyone)], dim=0)
-    if actions is not None:
-        everyone = torch.ones(actions.shape[0], dtype=torch.bool, device=actions.device)
-        out_act = torch.cat([actions, mirror.actions(actions, everyone)], dim=0)
+        _AUGMENTATION_MIRRORS[env] = mirror
+    out_obs = None if obs is None else torch.cat([obs, mirror.observations(obs)], dim=0)
+    out_act = None if actions is None else torch.cat([actions, mirror.actions(actions)], dim=0)
     return out_obs, out_act
-
 
 __all__ = ["MIRROR_LEG", "TERM_MIRRORS", "ObservationMirror", "class_mirror", "grid_mirror", "joint_mirror",
            "leg_mirror", "mirror_augmentation", "mirror_pattern_name"]

@@ -160,23 +160,39 @@ class MirroredPolicy:
         self.side_modes = torch.tensor([m != c for c, m in enumerate(self.mirror_of)], device=dev)
         self.side_classes = self.side_modes[:num_policy_classes].float()
         self.frame_counts = torch.zeros(2, dtype=torch.long, device=dev)  # [as is, mirrored] robot-steps
+        self._last_obs, self._last_frame = None, None
 
     def __getattr__(self, name: str):
         return getattr(self.policy, name)
 
+    def _frame(self, obs: TensorDict) -> tuple[torch.Tensor, TensorDict]:
+        """This step's robots to mirror (bool [N]) and the observation each robot is run on.
+
+        ``record_rollout`` asks for the logits and then the actions of the same observation, so the decision of the
+        last observation is kept rather than computed again (the classifier frame runs the classifier twice)."""
+        if obs is self._last_obs:
+            return self._last_frame
+        if self.frame == "label":
+            rows = self._needs_mirror[obs["fault_class"].long().reshape(-1)]
+            logits = None
+        else:
+            logits_raw = self.policy.fault_logits(obs)
+            logits_mir = self.policy.fault_logits(self.mirror.observations(obs))
+            p_raw, p_mir = (torch.softmax(x.float(), -1) for x in (logits_raw, logits_mir))
+            rows = FRAME_RULES[self.rule](p_raw, p_mir, self.side_classes)
+            logits = torch.where(rows[:, None], logits_mir, logits_raw)
+        self._last_obs, self._last_frame = obs, (rows, self.mirror.observations(obs, rows), logits)
+        return self._last_frame
+
     def mirrored_rows(self, obs: TensorDict) -> torch.Tensor:
         """Bool [N]: the robots to run in the mirror this step."""
-        if self.frame == "label":
-            return self._needs_mirror[obs["fault_class"].long().reshape(-1)]
-        everyone = torch.ones(obs.batch_size[0], dtype=torch.bool, device=obs.device)
-        p_raw = torch.softmax(self.policy.fault_logits(obs).float(), -1)
-        p_mir = torch.softmax(self.policy.fault_logits(self.mirror.observations(obs, everyone)).float(), -1)
-        return FRAME_RULES[self.rule](p_raw, p_mir, self.side_classes)
+        return self._frame(obs)[0]
 
     def fault_logits(self, obs: TensorDict) -> torch.Tensor:
         """Logits [N, env classes]: the policy class k of a mirrored robot is the env class ``mirror(k)``."""
-        rows = self.mirrored_rows(obs)
-        logits = self.policy.fault_logits(self.mirror.observations(obs, rows))
+        rows, seen, logits = self._frame(obs)
+        if logits is None:
+            logits = self.policy.fault_logits(seen)
         out = torch.full((logits.shape[0], self.num_env_classes), float("-inf"), device=logits.device,
                          dtype=logits.dtype)
         out[:, : self.num_policy_classes] = logits
@@ -185,10 +201,9 @@ class MirroredPolicy:
         return torch.where(rows[:, None], mirrored, out)
 
     def __call__(self, obs: TensorDict) -> torch.Tensor:
-        rows = self.mirrored_rows(obs)
+        rows, seen, _ = self._frame(obs)
         self.frame_counts += torch.stack(((~rows).sum(), rows.sum()))
-        return self.mirror.actions(self.policy(self.mirror.observations(obs, rows)), rows)
-
+        return self.mirror.actions(self.policy(seen), rows)
 
 __all__ = ["FRAMES", "FRAME_RULES", "MirroredPolicy", "PolicyClassView", "extend_fault_set", "policy_class_names",
            "with_mirror_images"]

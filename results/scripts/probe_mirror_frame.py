@@ -44,7 +44,6 @@ def main(argv: list[str] | None = None) -> int:
     policy.eval_routing = "classifier"
     driver = MirroredPolicy(policy, env, len(classes), "label")
     mirror, k = driver.mirror, len(classes)
-    everyone = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     to_env = torch.tensor(driver.mirror_of[:k], device=env.device)
 
     frame_right = {r: np.zeros(len(modes)) for r in FRAME_RULES}
@@ -60,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     with torch.no_grad():
         for _ in range(args.steps):
             p_raw = torch.softmax(policy.fault_logits(obs).float(), -1)
-            p_mir = torch.softmax(policy.fault_logits(mirror.observations(obs, everyone)).float(), -1)
+            p_mir = torch.softmax(policy.fault_logits(mirror.observations(obs)).float(), -1)
             keep = since_reset >= args.skip
             label = obs["fault_class"].long()
             for rule, fn in FRAME_RULES.items():
