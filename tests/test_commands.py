@@ -85,3 +85,15 @@ def test_state_round_trip_and_determinism():
     c.set_state(a.get_state())
     assert torch.equal(c.commands, a.commands) and torch.equal(c.standing_env, a.standing_env)
     assert torch.equal(c.should_move, a.should_move)
+
+
+def test_reset_of_other_envs_keeps_the_stand_window():
+    """The env resets a mask every step; envs outside it must keep their zero command in [700, 800)."""
+    n = 64
+    cm = make(n, num_standing_envs=0)
+    cm.update(torch.full((n,), 750))
+    assert torch.all(cm.commands == 0) and not cm.should_move.any()
+    mask = torch.arange(n) < 8
+    cm.reset(mask)
+    assert torch.all(cm.commands[~mask] == 0) and not cm.should_move[~mask].any()
+    assert torch.all(cm.commands[mask].norm(dim=1) > 0) and cm.should_move[mask].all()

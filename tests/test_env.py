@@ -158,3 +158,34 @@ def test_stock_rsl_rl_runner_trains_two_iterations(tmp_path):
     assert any(not torch.equal(x, y) for x, y in zip(before, after))
     assert all(torch.isfinite(p).all() for p in after)
     assert (tmp_path / "model_1.pt").is_file()
+
+
+def test_stand_window_reaches_the_observations_and_rewards_judge_the_seen_command(flat_env):
+    """In [700, 800) the policy must see the zero command the rewards judge; a step's rewards use the command
+    the policy acted on, and the schedule moves only after them (reference.md §1 step order, §4)."""
+    env = flat_env
+    cols = [start for term, start, stop in env.observations.group_layout("policy") if term == "commands"]
+    assert len(cols) == 1
+    c = slice(cols[0], cols[0] + 3)
+    env.episode_length_buf = torch.full_like(env.episode_length_buf, 698)
+    obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))  # t = 699: still moving
+    alive = env.episode_length_buf == 699
+    assert alive.any()
+    seen_cmd = env.commands.command[alive].clone()
+    assert (seen_cmd.norm(dim=1) > 0.01).any(), "the schedule must be moving before the window"
+    seen_policy = obs["policy"][alive][:, c]
+    assert not torch.all(seen_policy == 0)
+    rewarded = {}
+    orig = env.rewards.compute
+    env.rewards.compute = lambda s: (rewarded.setdefault("cmd", s.commands.clone()), orig(s))[1]
+    try:
+        obs, *_ = env.step(torch.zeros(env.num_envs, env.num_actions))  # t = 700: the window opens
+    finally:
+        env.rewards.compute = orig
+    still = alive & (env.episode_length_buf == 700)
+    assert still.any()
+    # the rewards of the step that opened the window judged the command the policy had seen
+    torch.testing.assert_close(rewarded["cmd"][still], seen_cmd[still[alive]])
+    # the policy now sees the stand command (noise aside: std 0.01, bias 0.01)
+    assert bool((env.commands.command[still] == 0).all())
+    assert bool((obs["policy"][still][:, c].abs() < 0.1).all())

@@ -52,3 +52,27 @@ def test_failed_leg_sags():
     fl_hip_z, fr_hip_z = s.hip_pos_w[:, 0, 2], s.hip_pos_w[:, 1, 2]
     assert bool((fl_hip_z < fr_hip_z - 0.03).all()), (fl_hip_z, fr_hip_z)
     assert bool((s.joint_torque[:, [0, 4, 8]] == 0).all()), "a zero-torque fault applies exactly zero torque"
+
+
+def test_push_changes_the_world_frame_root_velocity(flat_env, monkeypatch):
+    """Pushes are world-frame velocity changes (IsaacLab's push_by_setting_velocity). MuJoCo keeps the free joint's
+    angular velocity in the body frame, so on a turned robot the angular part must be rotated; MuJoCo's own
+    world-frame body velocity (cvel) is the judge."""
+    env, sim = flat_env, flat_env.sim
+    n = env.num_envs
+    saved = sim.qpos.clone(), sim.qvel.clone()
+    try:
+        quat = torch.nn.functional.normalize(torch.randn(n, 4, generator=torch.Generator().manual_seed(3)), dim=-1)
+        sim.qpos[:, 3:7] = quat
+        sim.qvel.zero_()
+        delta = torch.tensor([0.3, -0.2, 0.1, 0.4, -0.3, 0.25]).expand(n, 6)
+        monkeypatch.setattr(env.randomizer, "push_due", lambda *a: (torch.ones(n, dtype=torch.bool), delta))
+        env._apply_pushes()
+        sim.refresh()
+        base = env._base
+        torch.testing.assert_close(sim.cvel[:, base, 0:3], delta[:, 3:6], atol=1e-5, rtol=0)
+        torch.testing.assert_close(sim.qvel[:, 0:3], delta[:, 0:3], atol=1e-6, rtol=0)
+    finally:
+        sim.qpos.copy_(saved[0])
+        sim.qvel.copy_(saved[1])
+        sim.refresh()

@@ -1,4 +1,4 @@
-# Go2 fault-tolerant locomotion on rough terrain (blind: no heightmap in the actor unless enabled).
+# Go2 fault-tolerant locomotion on rough terrain, with the 13 x 13 heightmap in the actor (the paper's observation; the released moe_blind policies had none: observations.height_scan.enabled=false).
 # Task terms live in the inherited files; this file holds the simulation, terrain, robot and action settings.
 inherit: [faults.yaml, commands.yaml, observations.yaml, rewards.yaml, terminations.yaml, randomization.yaml, curriculum.yaml]
 

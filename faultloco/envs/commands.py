@@ -65,17 +65,19 @@ class CommandManager:
         u = torch.rand(self.num_envs, 3, device=self.device, generator=self.generator)
         return self.low + (self.high - self.low) * u
 
-    def _publish(self, standing: torch.Tensor) -> None:
-        """commands = sampled, zeroed where standing; should_move from its norm."""
+    def _publish(self, standing: torch.Tensor, envs: torch.Tensor | None = None) -> None:
+        """commands = sampled, zeroed where standing, for ``envs`` (all if None); should_move from its norm."""
         zero = standing | self.standing_env
-        self.commands.copy_(torch.where(zero[:, None], torch.zeros_like(self.sampled), self.sampled))
+        fresh = torch.where(zero[:, None], torch.zeros_like(self.sampled), self.sampled)
+        self.commands.copy_(fresh if envs is None else torch.where(envs[:, None], fresh, self.commands))
         self.should_move.copy_(self.commands.norm(dim=1) > self.move_threshold)
 
     def reset(self, mask: torch.Tensor) -> None:
-        """New command for the masked envs (episode start)."""
+        """New command for the masked envs (episode start); the others keep theirs, stand window included (the
+        env resets a mask every step, so touching unmasked envs here would undo the window)."""
         mask = mask.to(self.device)
         self.sampled.copy_(torch.where(mask[:, None], self._sample(), self.sampled))
-        self._publish(torch.zeros_like(mask))
+        self._publish(torch.zeros_like(mask), envs=mask)
 
     def update(self, episode_length: torch.Tensor) -> torch.Tensor:
         """Advance the schedule at episode step t [N]; returns ``commands``."""

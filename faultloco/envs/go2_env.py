@@ -6,8 +6,8 @@ One policy step (docs/architecture.md):
       -> captured graph: decimation x (actuator kernel; mjw.step; contact peaks)
       -> untrusted worlds flagged (non-finite, |qvel| > sim.max_qvel, overflowed) -> kinematics refresh
       -> StepState (contacts, timers, terrain heights)
-      -> fault onsets, commands -> terminations -> rewards -> reset done worlds (curriculum, faults,
-         randomization, commands) -> pushes -> observation groups (TensorDict)
+      -> fault onsets -> terminations -> rewards -> reset done worlds (curriculum, faults,
+         randomization, commands) -> command schedule -> pushes -> observation groups (TensorDict)
 
 Everything per step is batched torch or Warp on the env's device, with no host sync; the only sync is the
 overflow check every ``env.overflow_check_interval`` steps with ``sim.on_overflow: raise``.
@@ -267,7 +267,6 @@ class FaultLocoEnv(VecEnv):
         self._update_state(advance_timers=True, height_scan=False)
         self.faults.step(self.episode_length, self.state.joint_pos)  # onsets reach the actuator in _reset_envs
         self.curriculum.advance_paths(self.commands.command, self.step_dt)  # the command this step followed
-        self.commands.update(self.episode_length)
 
         terminated, term_log = self.terminations.compute(self.state)
         terminated = terminated | untrusted
@@ -277,6 +276,8 @@ class FaultLocoEnv(VecEnv):
         rewards = torch.where(untrusted, torch.zeros_like(rewards), rewards)
 
         self._reset_envs(dones, term_log, time_out=time_outs & ~terminated)
+        # the schedule advances after the rewards, which judge the command the policy acted on (reference.md §1)
+        self.commands.update(self.episode_length)
         if self._reset_overflow:
             self.sim.clear_overflow(overflowed)
         self.nonfinite_count += nonfinite.sum()
@@ -505,8 +506,12 @@ class FaultLocoEnv(VecEnv):
         self.sim.sanitize_worlds(nonfinite, self._qpos_home.expand_as(self.sim.qpos))
 
     def _apply_pushes(self) -> None:
+        """Add the due pushes' world-frame velocity change to the root. MuJoCo's free joint keeps its linear
+        velocity in the world frame but its angular velocity in the body frame, so the angular part is rotated."""
         due, delta = self.randomizer.push_due(self.episode_length, self.step_dt)
-        self.sim.qvel[:, 0:6] += torch.where(due.unsqueeze(-1), delta, torch.zeros_like(delta))
+        delta = torch.where(due.unsqueeze(-1), delta, torch.zeros_like(delta))
+        ang_b = quat_rotate_inverse(self.sim.qpos[:, 3:7], delta[:, 3:6])
+        self.sim.qvel[:, 0:6] += torch.cat((delta[:, 0:3], ang_b), dim=1)
 
     # ------------------------------------------------------------------ fault tables for models and evaluation
     @property
