@@ -84,8 +84,8 @@ def test_resume_continues_iterations_and_optimizer(runs, capsys, monkeypatch):
     learn = FaultLocoRunner.learn
     monkeypatch.setattr(FaultLocoRunner, "learn", lambda self, *a, **k: learn_kwargs.append(k) or learn(self, *a, **k))
     assert train_cli.main(["--resume", str(run), "--max-iterations", "3", "--device", "cpu"]) == 0
-    # the simulation restarts at the spawns: episode phases are spread again, or every time-out falls on one step
-    assert learn_kwargs == [{"init_at_random_ep_len": True}]
+    # the checkpoint holds the simulation: every episode continues where it was, no phases are redrawn
+    assert learn_kwargs == [{"init_at_random_ep_len": False}]
     after = torch.load(run / "model_2.pt", weights_only=False)
     assert after["iter"] == 2  # one more iteration, numbered as in a single run
     # Adam's step count continues from the checkpoint (a fresh optimizer would restart at EPOCHS * MINI_BATCHES)
@@ -521,3 +521,55 @@ def test_probe_mirror_frame_scores_every_rule(runs, tmp_path, monkeypatch):
     for rule in result["rules"].values():
         assert rule["no_fail"]["frame_right"] == 1.0 and rule["LH+RH"]["frame_right"] == 1.0
         assert all(0.0 <= v <= 1.0 for m in rule.values() for v in m.values())
+
+
+def _same_tensors(a, b, where: str = "") -> list[str]:
+    """Paths of the tensors that differ between two nested checkpoint structures."""
+    if isinstance(a, dict):
+        return [d for k in a for d in _same_tensors(a[k], b[k], f"{where}/{k}")]
+    if isinstance(a, (list, tuple)):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _same_tensors(x, y, f"{where}[{i}]")]
+    if isinstance(a, torch.Tensor):
+        return [] if torch.equal(a, b) else [where]
+    return []
+
+
+def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
+    """Stop after iteration 1 and resume: iteration 2 is bit for bit the uninterrupted run's (weights, optimizer,
+    the simulation and every env buffer), because the checkpoint holds the whole env and torch's random streams."""
+    straight = _train(tmp_path / "a", "moe_small", "--max-iterations", "3")
+    stopped = _train(tmp_path / "b", "moe_small")
+    ckpt = torch.load(stopped / "model_1.pt", weights_only=False)
+    assert "sim" in ckpt["infos"]["env_state"] and "rng_state" in ckpt["infos"]
+    assert train_cli.main(["--resume", str(stopped), "--max-iterations", "3", "--device", "cpu"]) == 0
+    a = torch.load(straight / "model_2.pt", weights_only=False)
+    b = torch.load(stopped / "model_2.pt", weights_only=False)
+    for key in ("actor_state_dict", "critic_state_dict", "optimizer_state_dict"):
+        assert _same_tensors(a[key], b[key]) == [], key
+    env_a, env_b = a["infos"]["env_state"], b["infos"]["env_state"]
+    assert _same_tensors(env_a, env_b) == []
+    assert env_a["common_step_counter"] == env_b["common_step_counter"] == 3 * 8
+
+
+def test_resume_of_a_checkpoint_without_the_simulation_spreads_episode_phases(runs, tmp_path, capsys, monkeypatch):
+    """Checkpoints from before the simulation was saved still resume: the robots restart at their spawns, so the
+    episode phases are drawn again (or every time-out would fall on one step), and the CLI says so."""
+    from faultloco.runners import FaultLocoRunner
+
+    old = tmp_path / runs["mlp"].name
+    shutil.copytree(runs["mlp"], old)
+    for path in old.glob("model_*.pt"):
+        ckpt = torch.load(path, weights_only=False)
+        env_state = ckpt["infos"]["env_state"]
+        ckpt["infos"]["env_state"] = {k: env_state[k] for k in ("faults", "commands", "curriculum", "generator",
+                                                                "common_step_counter")}
+        for key in ("rng_state", "logger_state"):
+            ckpt["infos"].pop(key)
+        torch.save(ckpt, path)
+    last = max(list_checkpoints(old))
+    learn_kwargs = []
+    learn = FaultLocoRunner.learn
+    monkeypatch.setattr(FaultLocoRunner, "learn", lambda self, *a, **k: learn_kwargs.append(k) or learn(self, *a, **k))
+    assert train_cli.main(["--resume", str(old), "--max-iterations", str(last + 2), "--device", "cpu"]) == 0
+    assert learn_kwargs == [{"init_at_random_ep_len": True}]
+    assert "predates saving the simulation" in capsys.readouterr().out

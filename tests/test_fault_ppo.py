@@ -235,3 +235,18 @@ def test_aux_batch_fraction_feeds_the_aux_losses_a_leading_share_of_each_mini_ba
         cfg["algorithm"]["aux_batch_fraction"] = bad
         with pytest.raises(ValueError, match="aux_batch_fraction"):
             build_and_update(cfg, do_update=False)
+
+
+def test_aux_loss_scale_leaves_the_policy_step_alone() -> None:
+    """The aux networks get no gradient from PPO and the policy none from the aux losses; with their gradients
+    clipped apart, scaling the aux losses a thousandfold changes nothing of the policy's update."""
+    small = build_and_update(small_train_cfg("moe", aux_loss_coefs={"vel_est": 1.0, "fault_cls": 1.0}))[0]
+    large = build_and_update(small_train_cfg("moe", aux_loss_coefs={"vel_est": 1e3, "fault_cls": 1e3}))[0]
+    aux = {id(p) for m in (small.actor.estimator, small.actor.classifier) for p in m.parameters()}
+    policy = [(n, p) for n, p in small.actor.named_parameters() if id(p) not in aux]
+    assert len(policy) > 4
+    large_params = dict(large.actor.named_parameters())
+    for name, p in policy:
+        assert torch.allclose(p, large_params[name], rtol=0, atol=1e-7), name
+    # the aux nets did see the scale
+    assert not torch.allclose(next(small.actor.classifier.parameters()), next(large.actor.classifier.parameters()))

@@ -323,6 +323,9 @@ def test_jit_export_and_errors(obs: TensorDict) -> None:
         make_actor(obs, num_fault_classes=6)
     with pytest.raises(ValueError, match="classifier"):
         make_actor(obs, classifier_cfg=None)  # eval_routing = classifier needs it
+    actor.eval_routing = "label"
+    with pytest.raises(ValueError, match="eval_routing='label'"):
+        actor.as_jit()  # TorchScript has no label input: it would silently route by the classifier
     a = make_actor(obs, num_fault_classes=6, class_to_expert=[0, 1, 2, 3, 1, 2])
     assert a.classifier.num_classes == 6
 

@@ -79,3 +79,26 @@ def test_train_round_learns_the_pool_and_touches_only_the_chosen_nets() -> None:
 def test_bad_settings_name_the_problem(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
         RefineConfig(**kwargs).check()
+
+
+def test_refine_gives_the_actor_back_with_its_own_deployment_settings(monkeypatch) -> None:
+    """Refining routes by label internally; afterwards (also after an error) the caller's actor routes and reads
+    its velocity as before, in the mode it was in."""
+    import faultloco.runners.refine as refine
+
+    actor = torch.nn.Module()
+    actor.class_to_expert = torch.arange(4)
+    actor.classifier, actor.estimator = torch.nn.Linear(6, 4), torch.nn.Linear(6, 3)
+    actor.eval_routing, actor.eval_velocity_input = "classifier", "true"
+    seen = {}
+
+    def rounds(env, a, cfg, log):
+        seen.update(routing=a.eval_routing, velocity=a.eval_velocity_input, training=a.training)
+        raise RuntimeError("collection failed")
+
+    monkeypatch.setattr(refine, "_refine_rounds", rounds)
+    actor.train()
+    with pytest.raises(RuntimeError, match="collection failed"):
+        refine.refine_aux_networks(None, actor, RefineConfig())
+    assert seen == {"routing": "label", "velocity": "estimator", "training": False}
+    assert (actor.eval_routing, actor.eval_velocity_input, actor.training) == ("classifier", "true", True)

@@ -189,13 +189,20 @@ def _build_runner(plan: dict):
         runner = FaultLocoRunner(stats, copy.deepcopy(plan["agent_cfg"]), log_dir=log_dir, device=plan["device"])
     except (ValueError, TypeError, KeyError) as e:
         raise CLIError(f"agent config rejected: {e}") from None
+    plan["exact_resume"] = False
     if "ckpt" in plan:
         env_state = (plan["ckpt"].get("infos") or {}).get("env_state")
         same_size = env_state is not None and int(env_state["faults"]["pattern"].shape[0]) == plan["num_envs"]
         if env_state is not None and not same_size:
             print(f"[{PROG}] num_envs differs from the checkpoint's: env state (curriculum, faults, commands) "
                   "is not restored")
-        load_policy_checkpoint(runner, plan["ckpt_path"], env_state=same_size)
+        # only rank 0 saves, so its env state (and random streams) are rank 0's: the other ranks start afresh
+        restore = same_size and plan.get("rank", 0) == 0
+        load_policy_checkpoint(runner, plan["ckpt_path"], env_state=restore)
+        plan["exact_resume"] = restore and getattr(env, "has_full_state", lambda _: False)(env_state)
+        if restore and not plan["exact_resume"]:
+            print(f"[{PROG}] {plan['ckpt_path'].name} predates saving the simulation: every robot restarts at its "
+                  "spawn (episode phases spread again)")
         # rsl-rl stores the last *completed* iteration; continue with the next one, as a single run would
         runner.current_learning_iteration = plan["start_iteration"]
         # the adaptive schedule starts from alg.learning_rate, which rsl-rl does not restore from the optimizer
@@ -242,9 +249,9 @@ def train(args: argparse.Namespace, argv: list[str] | None) -> int:
     hook = ProgressHook(runner, stats, plan["max_iterations"] - 1, started, args.max_minutes)
     print(f"[{PROG}] run dir {plan['run_dir']} | iterations {plan['start_iteration']}..{plan['max_iterations'] - 1}")
     try:
-        # random episode phases on every start, resumes too: the checkpoint has no simulation state, so a resume
-        # starts every robot at its spawn, and without this all their time-outs would fall on the same step
-        runner.learn(todo, init_at_random_ep_len=True)
+        # random episode phases on a fresh start (and on a resume without the simulation's state, whose robots all
+        # restart at their spawns); an exact resume continues every episode where it was
+        runner.learn(todo, init_at_random_ep_len=not plan["exact_resume"])
     except TimeBudgetReached as stop:
         if plan.get("rank", 0) > 0:
             return 0

@@ -35,3 +35,12 @@ class FootTimers:
             t.masked_fill_(m, 0.0)
         self.swing_peak_z.copy_(torch.where(m, foot_z, self.swing_peak_z))
         self.in_contact.masked_fill_(m, False)
+
+    _STATE = ("air_time", "contact_time", "last_air_time", "last_contact_time", "swing_peak_z", "in_contact")
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k).clone() for k in self._STATE}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        for k in self._STATE:
+            getattr(self, k).copy_(state[k])

@@ -215,10 +215,11 @@ class TerrainCurriculum:
         return self.levels.float().mean()
 
     def get_state(self) -> dict[str, torch.Tensor]:
-        """Levels and columns, for exact resume."""
-        return {"levels": self.levels.clone(), "cols": self.cols.clone()}
+        """Levels, columns and the commanded paths (tracking mode), for exact resume."""
+        return {k: getattr(self, k).clone() for k in ("levels", "cols", "path_xy", "path_yaw")}
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore get_state() output."""
-        self.levels.copy_(state["levels"].to(self.device))
-        self.cols.copy_(state["cols"].to(self.device))
+        """Restore get_state() output (checkpoints before the paths were saved hold levels and columns only)."""
+        for key in ("levels", "cols", "path_xy", "path_yaw"):
+            if key in state:
+                getattr(self, key).copy_(state[key].to(self.device))

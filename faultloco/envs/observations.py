@@ -449,6 +449,28 @@ class ObservationManager:
         self._fill |= mask
         self._redraw_bias(mask)
 
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """History buffers, refill flags and episode biases, for exact resume."""
+        state = {"fill": self._fill.clone(), "bias": self._bias.clone()}
+        for name, g in self.groups.items():
+            for i, b in enumerate(g.blocks):
+                if b.buffer is not None:
+                    state[f"history/{name}/{i}"] = b.buffer.clone()
+        return state
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        own = self.get_state()
+        if set(state) != set(own) or any(state[k].shape != own[k].shape for k in own):
+            raise ValueError("observation state does not fit this observation layout: "
+                             f"saved {sorted((k, tuple(v.shape)) for k, v in state.items())}, "
+                             f"expected {sorted((k, tuple(v.shape)) for k, v in own.items())}")
+        self._fill.copy_(state["fill"])
+        self._bias.copy_(state["bias"])
+        for name, g in self.groups.items():
+            for i, b in enumerate(g.blocks):
+                if b.buffer is not None:
+                    b.buffer.copy_(state[f"history/{name}/{i}"])
+
     # ------------------------------------------------------------ layout
 
     def group_layout(self, name: str) -> list[tuple[str, int, int]]:

@@ -419,6 +419,17 @@ class RewardManager:
         self.episode_sums += self.step_terms
         return self.step_terms.sum(-1)
 
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Episode sums (the logged episode rewards) and the non-finite counter, for exact resume."""
+        return {"episode_sums": self.episode_sums.clone(), "nonfinite_count": self.nonfinite_count.clone()}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        if state["episode_sums"].shape != self.episode_sums.shape:
+            raise ValueError(f"reward state holds {state['episode_sums'].shape[1]} terms, the task "
+                             f"{self.episode_sums.shape[1]} ({self.names})")
+        self.episode_sums.copy_(state["episode_sums"])
+        self.nonfinite_count.copy_(state["nonfinite_count"])
+
     def reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         """Log and clear the episode sums of the envs in `mask` (bool [N]).
 

@@ -323,6 +323,41 @@ class Simulation:
         with wp.ScopedDevice(self.wp_device):
             mjw.set_const(self.model, self.data)
 
+    # ------------------------------------------------------------------ state for exact resume
+    # Everything a step reads that an earlier step wrote: the solver's warm start, the actuator's delay line and
+    # gains, the per-world model fields (randomized at startup and at resets). Kinematics is recomputed.
+    _STATE = ("qpos", "qvel", "qacc_warmstart", "ctrl", "time", "xfrc_applied", "sensordata", "overflow", "target",
+              "kp", "kd", "saturation", "effort_limit", "delay", "torque_history", "applied_torque",
+              "dropped_contacts", "peak_contact_force", "contact_force")
+
+    # set_const's outputs, as they were: the resets randomize dof_armature without recomputing them (a set_const per
+    # step would cost more than it changes), so recomputing them at a resume would change the physics
+    _CONSTANTS = ("body_subtreemass", "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0")
+
+    def _state_tensors(self) -> dict[str, torch.Tensor]:
+        tensors = {name: getattr(self, name) for name in self._STATE}
+        tensors.update({f"model/{k}": v for k, v in self.model_fields.items()})
+        tensors.update({f"const/{k}": wp.to_torch(getattr(self.model, k)) for k in self._CONSTANTS
+                        if getattr(self.model, k, None) is not None})
+        return tensors
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Copies of the per-world buffers, model fields and derived constants that carry over between steps."""
+        return {name: t.clone() for name, t in self._state_tensors().items()}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore get_state() output in place (a captured graph keeps these buffers), then the kinematics."""
+        own = self._state_tensors()
+        if set(state) != set(own):
+            raise ValueError(f"simulation state keys differ: missing {sorted(set(own) - set(state))}, "
+                             f"unknown {sorted(set(state) - set(own))}")
+        for key, value in state.items():
+            if own[key].shape != value.shape:
+                raise ValueError(f"simulation state {key!r} has shape {tuple(value.shape)}, "
+                                 f"the simulation {tuple(own[key].shape)}")
+            own[key].copy_(value.to(own[key].device))
+        self.refresh()
+
     # ------------------------------------------------------------------ resets and checks
     def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Put the masked worlds in the given state; the others stay bit-identical. No host sync."""

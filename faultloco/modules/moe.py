@@ -767,6 +767,11 @@ class MoEActor(_MoEBase):
 
     # -- export ---------------------------------------------------------------------------------------------
     def as_jit(self) -> nn.Module:
+        """TorchScript deployment module, routed by the fault classifier (its inputs hold no fault label)."""
+        if self.eval_routing == "label":
+            raise ValueError("the TorchScript export routes by the fault classifier, but this actor has "
+                             "eval_routing='label'; set eval_routing='classifier', or export ONNX (as_onnx), whose "
+                             "expert_override input carries the label")
         return _TorchMoEActor(self)
 
     def as_onnx(self, verbose: bool = False) -> nn.Module:

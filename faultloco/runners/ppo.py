@@ -92,6 +92,7 @@ class FaultPPO(PPO):
         self.log_aux_metrics = log_aux_metrics
         self.aux_batch_fraction = float(aux_batch_fraction)
         self.has_aux = callable(getattr(actor, "aux_losses", None))
+        self._clip_groups = self._gradient_clip_groups(actor)
         names = list(getattr(actor, "aux_loss_names", []))
         unknown = [k for k, v in self.aux_loss_coefs.items() if k not in names and v != 0.0]
         if unknown:
@@ -106,6 +107,17 @@ class FaultPPO(PPO):
         t, n = obs_buf.batch_size[:2]
         for key, (shape, dtype) in self.record_spec.items():
             obs_buf[key] = torch.zeros(t, n, *shape, dtype=dtype, device=obs_buf.device)
+
+    @staticmethod
+    def _gradient_clip_groups(actor: nn.Module) -> list[list[nn.Parameter]]:
+        """The policy's parameters, and each auxiliary network's (velocity estimator, fault classifier) on its
+        own: they share one loss but no gradient, and one norm over all would let the aux losses shrink the
+        policy's step."""
+        aux = [list(m.parameters()) for name in ("estimator", "classifier")
+               if isinstance(m := getattr(actor, name, None), nn.Module)]
+        aux = [group for group in aux if group]
+        taken = {id(p) for group in aux for p in group}
+        return [[p for p in actor.parameters() if id(p) not in taken], *aux]
 
     # ------------------------------------------------------------------------------------------------------
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -195,7 +207,8 @@ class FaultPPO(PPO):
             rnd_loss.backward()
         if self.is_multi_gpu:
             self.reduce_parameters()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        for group in self._clip_groups:
+            nn.utils.clip_grad_norm_(group, self.max_grad_norm)
         nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
         self.optimizer.step()
         if self.rnd:

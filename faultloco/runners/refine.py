@@ -179,9 +179,18 @@ def refine_aux_networks(env, actor, cfg: RefineConfig, log=print) -> list[dict]:
             raise ValueError(f"refine: the actor has no {net} to refine")
     if "classifier" in cfg.router_mix and cfg.router_mix["classifier"] > 0 and actor.classifier is None:
         raise ValueError("refine: router 'classifier' needs the actor's fault classifier")
+    saved = actor.training, actor.eval_routing, actor.eval_velocity_input
     actor.eval()
     actor.eval_routing = "label"  # the expert comes in through the observation's expert slot (see collect_round)
     actor.eval_velocity_input = "estimator" if actor.estimator is not None else "true"
+    try:
+        return _refine_rounds(env, actor, cfg, log)
+    finally:  # the caller's actor keeps its own deployment settings
+        actor.train(saved[0])
+        actor.eval_routing, actor.eval_velocity_input = saved[1], saved[2]
+
+
+def _refine_rounds(env, actor, cfg: RefineConfig, log) -> list[dict]:
     routers = _Routers(cfg, env.num_envs, actor.num_experts, str(env.device))
     gen = torch.Generator().manual_seed(cfg.seed)
     obs = env.get_observations()

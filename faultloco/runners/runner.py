@@ -228,6 +228,8 @@ class FaultLocoRunner(OnPolicyRunner):
         get_state = getattr(self.env, "get_state", None)
         if callable(get_state):
             infos["env_state"] = get_state()
+        infos["rng_state"] = _rng_state()
+        infos["logger_state"] = _logger_state(self.logger)
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = infos
@@ -238,7 +240,8 @@ class FaultLocoRunner(OnPolicyRunner):
         self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
     ) -> dict:
         """Load a checkpoint; a wrong architecture raises a ValueError naming the keys / shapes. ``load_cfg`` may
-        also set ``"env_state": False`` to skip restoring the env state."""
+        also set ``"env_state": False`` to skip restoring the env state. With the env state come torch's random
+        streams (action sampling, mini-batch order) and the logger's episode sums: continuing a run."""
         loaded = torch.load(path, weights_only=False, map_location=map_location)
         cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
                                                      "iteration": True, "rnd": True}  # fmt: skip
@@ -258,6 +261,10 @@ class FaultLocoRunner(OnPolicyRunner):
         set_state = getattr(self.env, "set_state", None)
         if cfg.get("env_state", True) and "env_state" in infos and callable(set_state):
             set_state(infos["env_state"])
+            if "rng_state" in infos:
+                _set_rng_state(infos["rng_state"])
+            if "logger_state" in infos:
+                _set_logger_state(self.logger, infos["logger_state"])
         return loaded.get("infos")  # type: ignore[return-value]
 
     # -- export ---------------------------------------------------------------------------------------------
@@ -268,6 +275,43 @@ class FaultLocoRunner(OnPolicyRunner):
         from .export import export_policy_onnx
 
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
+
+
+def _rng_state() -> dict:
+    """torch's global CPU and CUDA generators (rsl-rl samples actions and shuffles mini-batches with them)."""
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else []
+    return {"torch": torch.get_rng_state(), "cuda": cuda}
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"].cpu())
+    if state["cuda"] and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
+
+
+_LOGGER_TENSORS = ("cur_reward_sum", "cur_episode_length")
+_LOGGER_VALUES = ("rewbuffer", "lenbuffer", "tot_timesteps", "tot_time")
+
+
+def _logger_state(logger) -> dict:
+    """rsl-rl's running episode sums and totals: without them a resumed run logs cut episodes and restarts its
+    step count."""
+    state = {k: getattr(logger, k).clone() for k in _LOGGER_TENSORS if hasattr(logger, k)}
+    state.update({k: list(v) if k.endswith("buffer") else v
+                  for k in _LOGGER_VALUES if (v := getattr(logger, k, None)) is not None})
+    return state
+
+
+def _set_logger_state(logger, state: dict) -> None:
+    for key, value in state.items():
+        own = getattr(logger, key, None)
+        if key in _LOGGER_TENSORS and own is not None and own.shape == value.shape:
+            own.copy_(value.to(own.device))
+        elif key.endswith("buffer") and own is not None:
+            own.clear()
+            own.extend(value)
+        elif key in ("tot_timesteps", "tot_time"):
+            setattr(logger, key, value)
 
 
 def atomic_torch_save(obj: dict, path: str) -> None:
@@ -299,6 +343,7 @@ def policy_only_checkpoint(src: str, dst: str) -> None:
     for key in ("critic_state_dict", "optimizer_state_dict"):
         loaded.pop(key, None)
     infos = dict(loaded.get("infos") or {})
-    infos.pop("env_state", None)
+    for key in ("env_state", "rng_state", "logger_state"):
+        infos.pop(key, None)
     loaded["infos"] = {**infos, "policy_only": True}
     atomic_torch_save(loaded, dst)
