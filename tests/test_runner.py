@@ -232,3 +232,28 @@ def test_fault_logger_waits_for_the_gpu_once_per_rollout(monkeypatch) -> None:  
             counts.append(len(syncs))
         logger.flush_finished_episodes()
     assert counts == [0, 0, 0, 1, 1, 1, 1, 2] and syncs == ["cuda:0", "cuda:0"]
+
+
+def test_env_state_loads_as_rsl_rl_keys_do(tmp_path) -> None:  # noqa: ANN001
+    """Without a load_cfg everything is restored, the env state too; a load_cfg (rsl-rl's play pattern) restores only
+    what it names, so evaluating a checkpoint does not overwrite the evaluation env's faults and generator."""
+    cfg = small_train_cfg("moe")
+    path = str(tmp_path / "model.pt")
+    make_fault_runner(cfg).save(path)
+    for load_cfg, restored in ((None, True), ({"actor": True}, False), ({"actor": True, "env_state": True}, True)):
+        runner = make_fault_runner(cfg, seed=5)
+        calls = []
+        runner.env.set_state = calls.append
+        runner.load(path, load_cfg=load_cfg)
+        assert bool(calls) == restored, load_cfg
+
+
+def test_a_schedule_that_starts_after_the_run_is_named() -> None:
+    from faultloco.cli.train import schedule_notes
+
+    actor = {"routing": "scheduled", "routing_schedule": [12000, 16000], "velocity_input": "scheduled",
+             "velocity_schedule": [10, 20]}
+    (note,) = schedule_notes(actor, max_iterations=3000)
+    assert "actor.routing=scheduled" in note and "12000" in note and "2999" in note
+    assert schedule_notes({**actor, "routing": "label"}, max_iterations=3000) == []
+    assert schedule_notes(actor, max_iterations=20000) == []

@@ -173,7 +173,20 @@ def _plan(args: argparse.Namespace) -> dict:
     for key in ("num_steps_per_env", "save_interval"):
         if not isinstance(agent_cfg.get(key), int) or agent_cfg[key] <= 0:
             raise CLIError(f"agent config {key} must be a positive integer, got {agent_cfg.get(key)!r}")
+    for note in schedule_notes(agent_cfg.get("actor") or {}, plan["max_iterations"]):
+        print(f"[{PROG}] note: {note}")
     return plan
+
+
+def schedule_notes(actor_cfg: dict, max_iterations: int) -> list[str]:
+    """A scheduled routing / velocity ramp that starts at or after the run's last iteration never moves off 0."""
+    notes = []
+    for key, schedule in (("routing", "routing_schedule"), ("velocity_input", "velocity_schedule")):
+        ramp = actor_cfg.get(schedule)
+        if actor_cfg.get(key) == "scheduled" and ramp and int(ramp[0]) >= max_iterations - 1:
+            notes.append(f"actor.{key}=scheduled but actor.{schedule} starts at update {ramp[0]}, not before the "
+                         f"run's last iteration {max_iterations - 1}: its share stays 0")
+    return notes
 
 
 def _build_runner(plan: dict):

@@ -239,8 +239,9 @@ class FaultLocoRunner(OnPolicyRunner):
     def load(
         self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
     ) -> dict:
-        """Load a checkpoint; a wrong architecture raises a ValueError naming the keys / shapes. ``load_cfg`` may
-        also set ``"env_state": False`` to skip restoring the env state. With the env state come torch's random
+        """Load a checkpoint; a wrong architecture raises a ValueError naming the keys / shapes (``strict``). As
+        rsl-rl's own keys, the env state is restored without a ``load_cfg`` and with one only if it sets
+        ``"env_state": True``. With the env state come torch's random
         streams (action sampling, mini-batch order) and the logger's episode sums: continuing a run."""
         loaded = torch.load(path, weights_only=False, map_location=map_location)
         cfg = load_cfg if load_cfg is not None else {"actor": True, "critic": True, "optimizer": True,
@@ -250,16 +251,17 @@ class FaultLocoRunner(OnPolicyRunner):
             raise PolicyOnlyCheckpointError(
                 f"checkpoint {path!r} holds no {' or '.join(missing)} state (a policy-only checkpoint): it can be "
                 "evaluated or exported but not resumed")
-        if cfg.get("actor"):
+        if strict and cfg.get("actor"):
             check_state_dict_compatible(self.alg.get_policy(), loaded["actor_state_dict"], "actor")
-        if cfg.get("critic"):
+        if strict and cfg.get("critic"):
             check_state_dict_compatible(self.alg._raw_critic, loaded["critic_state_dict"], "critic")
         alg_cfg = {k: v for k, v in cfg.items() if k != "env_state"}
         if self.alg.load(loaded, alg_cfg, strict):
             self.current_learning_iteration = loaded["iter"]
         infos = loaded.get("infos") or {}
         set_state = getattr(self.env, "set_state", None)
-        if cfg.get("env_state", True) and "env_state" in infos and callable(set_state):
+        # as rsl-rl's own keys: everything without a load_cfg, only what is named with one
+        if cfg.get("env_state", load_cfg is None) and "env_state" in infos and callable(set_state):
             set_state(infos["env_state"])
             if "rng_state" in infos:
                 _set_rng_state(infos["rng_state"])
