@@ -540,7 +540,8 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
     straight = _train(tmp_path / "a", "moe_small", "--max-iterations", "3")
     stopped = _train(tmp_path / "b", "moe_small")
     ckpt = torch.load(stopped / "model_1.pt", weights_only=False)
-    assert "sim" in ckpt["infos"]["env_state"] and "rng_state" in ckpt["infos"]
+    assert "rng_state" in ckpt["infos"] and "sim" not in ckpt["infos"]["env_state"]  # the checkpoint stays small
+    assert torch.load(stopped / "sim_state.pt", weights_only=False)["checkpoint"] == "model_1.pt"
     assert train_cli.main(["--resume", str(stopped), "--max-iterations", "3", "--device", "cpu"]) == 0
     a = torch.load(straight / "model_2.pt", weights_only=False)
     b = torch.load(stopped / "model_2.pt", weights_only=False)
@@ -549,27 +550,28 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
     env_a, env_b = a["infos"]["env_state"], b["infos"]["env_state"]
     assert _same_tensors(env_a, env_b) == []
     assert env_a["common_step_counter"] == env_b["common_step_counter"] == 3 * 8
+    sim_a, sim_b = (torch.load(run / "sim_state.pt", weights_only=False) for run in (straight, stopped))
+    assert sim_a["checkpoint"] == sim_b["checkpoint"] == "model_2.pt"
+    assert _same_tensors(sim_a["state"], sim_b["state"]) == []
 
 
 def test_resume_of_a_checkpoint_without_the_simulation_spreads_episode_phases(runs, tmp_path, capsys, monkeypatch):
-    """Checkpoints from before the simulation was saved still resume: the robots restart at their spawns, so the
-    episode phases are drawn again (or every time-out would fall on one step), and the CLI says so."""
+    """An older checkpoint (sim_state.pt names the latest) or a run from before the simulation was saved still
+    resumes: the robots restart at their spawns, so the episode phases are drawn again (or every time-out would
+    fall on one step), and the CLI says so."""
     from faultloco.runners import FaultLocoRunner
 
     old = tmp_path / runs["mlp"].name
     shutil.copytree(runs["mlp"], old)
-    for path in old.glob("model_*.pt"):
-        ckpt = torch.load(path, weights_only=False)
-        env_state = ckpt["infos"]["env_state"]
-        ckpt["infos"]["env_state"] = {k: env_state[k] for k in ("faults", "commands", "curriculum", "generator",
-                                                                "common_step_counter")}
-        for key in ("rng_state", "logger_state"):
-            ckpt["infos"].pop(key)
-        torch.save(ckpt, path)
-    last = max(list_checkpoints(old))
+    first = min(list_checkpoints(old))
     learn_kwargs = []
     learn = FaultLocoRunner.learn
     monkeypatch.setattr(FaultLocoRunner, "learn", lambda self, *a, **k: learn_kwargs.append(k) or learn(self, *a, **k))
-    assert train_cli.main(["--resume", str(old), "--max-iterations", str(last + 2), "--device", "cpu"]) == 0
+    argv = ["--resume", str(old), "--checkpoint", str(first), "--max-iterations", str(first + 2), "--device", "cpu"]
+    assert train_cli.main(argv) == 0
     assert learn_kwargs == [{"init_at_random_ep_len": True}]
-    assert "predates saving the simulation" in capsys.readouterr().out
+    assert f"no sim_state.pt of model_{first}.pt" in capsys.readouterr().out
+    (old / "sim_state.pt").unlink()  # a run from before: the latest checkpoint has none either
+    last = max(list_checkpoints(old))
+    assert train_cli.main(["--resume", str(old), "--max-iterations", str(last + 2), "--device", "cpu"]) == 0
+    assert learn_kwargs[-1] == {"init_at_random_ep_len": True}

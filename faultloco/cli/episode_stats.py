@@ -66,20 +66,19 @@ class EpisodeReturnsByClass(VecEnv):
             buf.masked_fill_(done, 0.0)
         return obs, rewards, dones, extras
 
-    def get_state(self) -> dict:
-        """The env's state plus the running episode sums, so a resumed run's first episodes count whole."""
-        state = dict(self.env.get_state())
+    def get_sim_state(self) -> dict:
+        """The env's simulation state plus the running episode sums, so a resumed run's first episodes count whole."""
+        state = dict(self.env.get_sim_state())
         state["episode_stats"] = {"returns": self._returns.clone(), "err_sq": self._err_sq.clone(),
                                   "err_steps": self._err_steps.clone()}
         return state
 
-    def set_state(self, state: dict) -> None:
+    def set_sim_state(self, state: dict) -> None:
         state = dict(state)
-        stats = state.pop("episode_stats", None)
-        self.env.set_state(state)
-        if stats is not None and self.env.has_full_state(state):
-            for key, buf in (("returns", self._returns), ("err_sq", self._err_sq), ("err_steps", self._err_steps)):
-                buf.copy_(stats[key])
+        stats = state.pop("episode_stats")
+        self.env.set_sim_state(state)
+        for key, buf in (("returns", self._returns), ("err_sq", self._err_sq), ("err_steps", self._err_steps)):
+            buf.copy_(stats[key])
 
     def __getattr__(self, name: str):
         # only called for attributes not found on the wrapper: get_state, faults, fault_class_names, ...

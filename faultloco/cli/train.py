@@ -193,6 +193,7 @@ def _build_runner(plan: dict):
     """Env (wrapped for per-class returns) and runner; the checkpoint is loaded on resume. Writes nothing."""
     from faultloco.cli.episode_stats import EpisodeReturnsByClass
     from faultloco.runners import FaultLocoRunner
+    from faultloco.runners.runner import SIM_STATE_FILE
 
     _seed_everything(plan["seed"] + plan.get("rank", 0))
     env = build_env(plan["task_cfg"], plan["num_envs"], plan["device"])
@@ -212,10 +213,11 @@ def _build_runner(plan: dict):
         # only rank 0 saves, so its env state (and random streams) are rank 0's: the other ranks start afresh
         restore = same_size and plan.get("rank", 0) == 0
         load_policy_checkpoint(runner, plan["ckpt_path"], env_state=restore)
-        plan["exact_resume"] = restore and getattr(env, "has_full_state", lambda _: False)(env_state)
+        plan["exact_resume"] = runner.restored_simulation
         if restore and not plan["exact_resume"]:
-            print(f"[{PROG}] {plan['ckpt_path'].name} predates saving the simulation: every robot restarts at its "
-                  "spawn (episode phases spread again)")
+            print(f"[{PROG}] no {SIM_STATE_FILE} of {plan['ckpt_path'].name} in the run (an older checkpoint, or a "
+                  "run from before the simulation was saved): every robot restarts at its spawn, episode phases "
+                  "spread again")
         # rsl-rl stores the last *completed* iteration; continue with the next one, as a single run would
         runner.current_learning_iteration = plan["start_iteration"]
         # the adaptive schedule starts from alg.learning_rate, which rsl-rl does not restore from the optimizer

@@ -527,20 +527,33 @@ class FaultLocoEnv(VecEnv):
         """Per fault class, the type-major joints it disables."""
         return [torch.nonzero(m).flatten().tolist() for m in self.faults.class_masks.cpu()]
 
-    # ------------------------------------------------------------------ state for exact resume
+    # ------------------------------------------------------------------ state for resume
     _BUFFERS = ("episode_length", "actions", "prev_actions", "prev_prev_actions", "prev_joint_vel", "kp_scale",
                 "kd_scale", "spawn_xy", "ext_force_b", "ext_torque_b", "nonfinite_count", "runaway_count",
                 "overflow_count")
 
     def get_state(self) -> dict:
-        """Everything the next step depends on: with it a resumed run steps on as if never stopped (the
-        simulation, every manager, the last observations and the generator)."""
+        """The task's state (faults, commands, curriculum, generator): small, kept in every checkpoint."""
         return {
             "faults": self.faults.get_state(),
             "commands": self.commands.get_state(),
             "curriculum": self.curriculum.get_state(),
             "generator": self.generator.get_state(),
             "common_step_counter": self.common_step_counter,
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore get_state() output."""
+        self.faults.set_state(state["faults"])
+        self.commands.set_state(state["commands"])
+        self.curriculum.set_state(state["curriculum"])
+        self.generator.set_state(state["generator"].cpu())  # a checkpoint loaded with map_location=cuda moves it
+        self.common_step_counter = int(state["common_step_counter"])
+
+    def get_sim_state(self) -> dict:
+        """The rest of what the next step depends on: the simulation, the env's buffers, every other manager and the
+        last observations (about 12 kB per env). With get_state() a run steps on as if never stopped."""
+        return {
             "sim": self.sim.get_state(),
             "buffers": {k: getattr(self, k).clone() for k in self._BUFFERS},
             "feet": self.feet.get_state(),
@@ -550,16 +563,11 @@ class FaultLocoEnv(VecEnv):
             "obs": {k: v.clone() for k, v in self._obs.items()},
         }
 
-    def set_state(self, state: dict) -> None:
-        """Restore get_state() output. A checkpoint from before the simulation was saved (no ``"sim"`` key)
-        restores faults, commands, curriculum and generator only; ``has_full_state`` tells them apart."""
-        self.faults.set_state(state["faults"])
-        self.commands.set_state(state["commands"])
-        self.curriculum.set_state(state["curriculum"])
-        self.generator.set_state(state["generator"].cpu())  # a checkpoint loaded with map_location=cuda moves it
-        self.common_step_counter = int(state["common_step_counter"])
-        if not self.has_full_state(state):
-            return
+    def set_sim_state(self, state: dict) -> None:
+        """Restore get_sim_state() output (after set_state() of the same moment)."""
+        saved = state["obs"]
+        if set(saved) != set(self._obs.keys()):
+            raise ValueError(f"saved observation groups {sorted(saved)} differ from the env's {sorted(self._obs.keys())}")
         self.sim.set_state(state["sim"])
         for key in self._BUFFERS:
             getattr(self, key).copy_(state["buffers"][key])
@@ -568,16 +576,8 @@ class FaultLocoEnv(VecEnv):
         self.observations.set_state(state["observations"])
         self.rewards.set_state(state["rewards"])
         self._update_state(advance_timers=False)
-        saved = state["obs"]
-        if set(saved) != set(self._obs.keys()):
-            raise ValueError(f"saved observation groups {sorted(saved)} differ from the env's {sorted(self._obs.keys())}")
         for key, value in saved.items():
             self._obs[key].copy_(value.to(self.device))
-
-    @staticmethod
-    def has_full_state(state: dict) -> bool:
-        """Whether ``state`` holds the simulation too (an exact resume) or the managers only (older checkpoints)."""
-        return "sim" in state
 
     def close(self) -> None:
         pass

@@ -199,6 +199,7 @@ class FaultLocoRunner(OnPolicyRunner):
             gpu_global_rank=self.gpu_global_rank,
             device=self.device,
         )
+        self.restored_simulation = False  # set by load(): the env continues where the checkpoint left it
 
     # -- multi-process ----------------------------------------------------------------------------------------
     def _configure_multi_gpu(self) -> None:
@@ -223,7 +224,10 @@ class FaultLocoRunner(OnPolicyRunner):
 
     # -- checkpoints ----------------------------------------------------------------------------------------
     def save(self, path: str, infos: dict | None = None) -> None:
-        """Atomic save (temp file in the same directory, then ``os.replace``) with the env state in ``infos``."""
+        """Atomic save (temp file in the same directory, then ``os.replace``) with the env's task state, torch's
+        random streams and the logger's episode sums in ``infos``. The env's simulation state (about 12 kB per
+        env, 200 MB at 16,384) goes to one file beside it, ``sim_state.pt``, rewritten at every save and naming
+        its checkpoint: resuming from the latest checkpoint is exact, from an older one the robots restart."""
         infos = dict(infos) if infos else {}
         get_state = getattr(self.env, "get_state", None)
         if callable(get_state):
@@ -234,6 +238,10 @@ class FaultLocoRunner(OnPolicyRunner):
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = infos
         atomic_torch_save(saved, path)
+        get_sim_state = getattr(self.env, "get_sim_state", None)
+        if callable(get_sim_state):
+            sidecar = {"checkpoint": os.path.basename(path), "state": get_sim_state()}
+            atomic_torch_save(sidecar, os.path.join(os.path.dirname(os.path.abspath(path)), SIM_STATE_FILE))
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(
@@ -267,7 +275,20 @@ class FaultLocoRunner(OnPolicyRunner):
                 _set_rng_state(infos["rng_state"])
             if "logger_state" in infos:
                 _set_logger_state(self.logger, infos["logger_state"])
+            self.restored_simulation = self._load_sim_state(path, map_location)
         return loaded.get("infos")  # type: ignore[return-value]
+
+    def _load_sim_state(self, path: str, map_location: str | None) -> bool:
+        """The simulation state saved with checkpoint ``path``, if the run's sim_state.pt is that one's."""
+        set_sim_state = getattr(self.env, "set_sim_state", None)
+        sidecar = os.path.join(os.path.dirname(os.path.abspath(path)), SIM_STATE_FILE)
+        if not callable(set_sim_state) or not os.path.exists(sidecar):
+            return False
+        saved = torch.load(sidecar, weights_only=False, map_location=map_location)
+        if saved.get("checkpoint") != os.path.basename(path):
+            return False
+        set_sim_state(saved["state"])
+        return True
 
     # -- export ---------------------------------------------------------------------------------------------
     def export_policy_to_onnx(
@@ -277,6 +298,9 @@ class FaultLocoRunner(OnPolicyRunner):
         from .export import export_policy_onnx
 
         return export_policy_onnx(self.alg.get_policy(), os.path.join(path, filename), verbose=verbose, check=check)
+
+
+SIM_STATE_FILE = "sim_state.pt"
 
 
 def _rng_state() -> dict:
