@@ -23,7 +23,8 @@ algorithm:
   schedule: adaptive
   desired_kl: 0.01
   normalize_advantage_per_mini_batch: false
-  aux_loss_coefs: {vel_est: 1.0, load_balance: 0.01, gate_entropy: 0.0}
+  # the authors' moe_rsl_rl gating defaults (reference.md §7.1): load balance +1e-4, gate entropy -1e-4 x H
+  aux_loss_coefs: {vel_est: 1.0, load_balance: 1.0e-4, gate_entropy: -1.0e-4}
   aux_batch_fraction: 1.0    # share of each mini-batch the aux losses see (< 1: faster update; docs/benchmarks.md)
   log_aux_metrics: true
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
@@ -35,7 +36,7 @@ actor:
   num_experts: auto
   encoder_hidden_dims: [128, 128]
   expert_hidden_dims: [128]
-  gate_hidden_dims: []       # linear gate on the latent
+  gate_hidden_dims: [128]    # the authors' gate MLP on the latent (reference.md §7.1); [] = linear
   top_k: null                # e.g. 1 or 2: keep the top-k gate weights, renormalised
   activation: elu
   obs_normalization: false
