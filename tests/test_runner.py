@@ -257,3 +257,12 @@ def test_a_schedule_that_starts_after_the_run_is_named() -> None:
     assert "actor.routing=scheduled" in note and "12000" in note and "2999" in note
     assert schedule_notes({**actor, "routing": "label"}, max_iterations=3000) == []
     assert schedule_notes(actor, max_iterations=20000) == []
+
+
+def test_logged_action_std_leaves_out_the_joints_an_expert_does_not_drive() -> None:
+    from faultloco.runners.runner import active_action_std
+
+    std = torch.tensor([[0.5, 0.5, 0.0], [0.5, 0.0, 0.0]])  # two samples of reduced-output experts
+    assert active_action_std(std).mean().item() == pytest.approx(0.5)
+    full = torch.full((2, 3), 0.4)
+    assert torch.equal(active_action_std(full), full)

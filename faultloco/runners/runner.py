@@ -143,6 +143,7 @@ class FaultLogger(Logger):
             learning_rate: float, action_std: torch.Tensor, rnd_weight: float | None, print_minimal: bool = False,
             width: int = 80, pad: int = 40) -> None:  # fmt: skip
         self.flush_finished_episodes()
+        action_std = active_action_std(action_std)
         losses = {k: v for k, v in loss_dict.items() if "/" not in k}
         metrics = {k: v for k, v in loss_dict.items() if "/" in k}
         super().log(it, start_it, total_it, collect_time, learn_time, losses, learning_rate, action_std, rnd_weight,
@@ -153,6 +154,12 @@ class FaultLogger(Logger):
                 self.writer.add_scalar(key, value, it)
             if not print_minimal:
                 print("\n".join(f"{key + ':':>{pad}} {value:.4f}" for key, value in metrics.items()))
+
+
+def active_action_std(std: torch.Tensor) -> torch.Tensor:
+    """The action std on the joints a policy drives: a reduced-output expert reports 0 on the joints it leaves to
+    the fault, which would pull rsl-rl's ``Policy/mean_std`` down by the share of such joints."""
+    return std[std > 0] if bool((std == 0).any()) else std
 
 
 def check_expert_outputs_cover_faults(actor_cfg: dict, env: VecEnv) -> None:
