@@ -265,4 +265,4 @@ def test_logged_action_std_leaves_out_the_joints_an_expert_does_not_drive() -> N
     std = torch.tensor([[0.5, 0.5, 0.0], [0.5, 0.0, 0.0]])  # two samples of reduced-output experts
     assert active_action_std(std).mean().item() == pytest.approx(0.5)
     full = torch.full((2, 3), 0.4)
-    assert torch.equal(active_action_std(full), full)
+    assert active_action_std(full).mean().item() == pytest.approx(0.4)

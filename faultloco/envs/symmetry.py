@@ -179,15 +179,21 @@ class ObservationMirror:
             x = obs[key]
             if key in self._identity:
                 out[key] = x
-                continue
-            if key in self._labels:
-                y = self.class_map[x.long()].to(x.dtype) if self._labels[key] == "fault_class" else x
+            elif key in self._labels:
+                out[key] = self.class_map[x.long()].to(x.dtype) if self._labels[key] == "fault_class" else x
             elif key in self._cols:
                 perm, sign = self._cols[key]
-                y = x[:, perm] * sign.to(x.dtype)
+                out[key] = x[:, perm] * sign.to(x.dtype)
             else:
                 raise KeyError(f"observation group {key!r} is not in the env's layout")
-            out[key] = y if mask is None else torch.where(mask.reshape(mask.shape + (1,) * (x.dim() - 1)), y, x)
+        mirrored = TensorDict(out, batch_size=obs.batch_size, device=obs.device)
+        return mirrored if mask is None else self.select(mask, mirrored, obs)
+
+    @staticmethod
+    def select(mask: torch.Tensor, mirrored: TensorDict, obs: TensorDict) -> TensorDict:
+        """Per row, ``mirrored`` where ``mask`` (bool [N]) is set and ``obs`` elsewhere."""
+        out = {k: torch.where(mask.reshape(mask.shape + (1,) * (obs[k].dim() - 1)), mirrored[k], obs[k])
+               for k in obs.keys()}
         return TensorDict(out, batch_size=obs.batch_size, device=obs.device)
 
     def actions(self, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -165,23 +165,25 @@ class MirroredPolicy:
     def __getattr__(self, name: str):
         return getattr(self.policy, name)
 
-    def _frame(self, obs: TensorDict) -> tuple[torch.Tensor, TensorDict]:
-        """This step's robots to mirror (bool [N]) and the observation each robot is run on.
+    def _frame(self, obs: TensorDict) -> tuple[torch.Tensor, TensorDict, torch.Tensor | None]:
+        """This step's robots to mirror (bool [N]), the observation each robot is run on, and (classifier frame)
+        the classifier's logits in that frame.
 
         ``record_rollout`` asks for the logits and then the actions of the same observation, so the decision of the
         last observation is kept rather than computed again (the classifier frame runs the classifier twice)."""
         if obs is self._last_obs:
             return self._last_frame
+        mirrored = self.mirror.observations(obs)
         if self.frame == "label":
             rows = self._needs_mirror[obs["fault_class"].long().reshape(-1)]
             logits = None
         else:
             logits_raw = self.policy.fault_logits(obs)
-            logits_mir = self.policy.fault_logits(self.mirror.observations(obs))
+            logits_mir = self.policy.fault_logits(mirrored)
             p_raw, p_mir = (torch.softmax(x.float(), -1) for x in (logits_raw, logits_mir))
             rows = FRAME_RULES[self.rule](p_raw, p_mir, self.side_classes)
             logits = torch.where(rows[:, None], logits_mir, logits_raw)
-        self._last_obs, self._last_frame = obs, (rows, self.mirror.observations(obs, rows), logits)
+        self._last_obs, self._last_frame = obs, (rows, self.mirror.select(rows, mirrored, obs), logits)
         return self._last_frame
 
     def mirrored_rows(self, obs: TensorDict) -> torch.Tensor:

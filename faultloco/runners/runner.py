@@ -159,7 +159,7 @@ class FaultLogger(Logger):
 def active_action_std(std: torch.Tensor) -> torch.Tensor:
     """The action std on the joints a policy drives: a reduced-output expert reports 0 on the joints it leaves to
     the fault, which would pull rsl-rl's ``Policy/mean_std`` down by the share of such joints."""
-    return std[std > 0] if bool((std == 0).any()) else std
+    return std[std > 0]
 
 
 def check_expert_outputs_cover_faults(actor_cfg: dict, env: VecEnv) -> None:

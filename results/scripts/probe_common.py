@@ -7,7 +7,14 @@ from pathlib import Path
 
 import torch
 
-from faultloco.cli.common import find_checkpoint, load_policy_checkpoint, load_run, resolve_task_cfg, split_overrides
+from faultloco.cli.common import (
+    find_checkpoint,
+    load_policy_checkpoint,
+    load_run,
+    resolve_task_cfg,
+    split_overrides,
+    write_json,
+)
 from faultloco.runners import FaultLocoRunner
 
 
@@ -46,3 +53,9 @@ def probe_policy(env, args: argparse.Namespace):
     load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
                            env_state=False)
     return runner.get_inference_policy(args.device)
+
+
+def write_probe_result(args: argparse.Namespace, result: dict) -> None:
+    """``result`` as JSON to ``--out`` if given (atomically, as the CLIs write)."""
+    if args.out:
+        write_json(args.out, result)

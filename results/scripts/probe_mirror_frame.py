@@ -14,8 +14,6 @@ fault in the frame the rule picks.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import torch
 
@@ -29,7 +27,7 @@ from faultloco.eval.mirror import (
     with_mirror_images,
 )
 from faultloco.eval.rollout import assign_modes
-from probe_common import parse_probe_args, probe_policy, probe_task_cfg
+from probe_common import parse_probe_args, probe_policy, probe_task_cfg, write_probe_result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,10 +80,7 @@ def main(argv: list[str] | None = None) -> int:
            "rules": {r: {m: {"frame_right": frac(frame_right[r], i), "mirrored": frac(mirrored[r], i),
                              "cls_acc": frac(correct[r], i), "flips": frac(flips[r], i)}
                          for i, m in enumerate(modes)} for r in FRAME_RULES}}
-    text = json.dumps(out, indent=2)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    write_probe_result(args, out)
     for r in FRAME_RULES:
         rows = out["rules"][r].items()
         print(r, "(frame right, cls acc):", {m: (round(v["frame_right"], 3), round(v["cls_acc"], 3)) for m, v in rows})

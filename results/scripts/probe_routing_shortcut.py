@@ -21,7 +21,7 @@ import torch
 
 from faultloco.cli.common import build_env
 from faultloco.eval.rollout import assign_modes
-from probe_common import parse_probe_args, probe_policy, probe_task_cfg
+from probe_common import parse_probe_args, probe_policy, probe_task_cfg, write_probe_result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,9 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         "mean_share_predicting_driving_expert": round(diag_expert, 3),
     }
     print(json.dumps(result, indent=1))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_probe_result(args, result)
     return 0
 
 
