@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from faultloco.envs import make_env
@@ -76,3 +77,90 @@ def test_push_changes_the_world_frame_root_velocity(flat_env, monkeypatch):
         sim.qpos.copy_(saved[0])
         sim.qvel.copy_(saved[1])
         sim.refresh()
+
+
+def test_joint_acc_is_the_velocity_change_of_the_last_physics_step():
+    """IsaacLab differences joint velocities over one physics step; a difference over the 20 ms policy step would
+    average away the fast accelerations that joints_acc_l2 penalises."""
+    env = make_env("go2_flat", 2, "cpu", **NO_RANDOMIZATION)
+    sim = env.sim
+    sim.target.copy_(sim.target + 0.3 * torch.randn_like(sim.target, generator=torch.Generator().manual_seed(0)))
+    before = sim.get_state()
+    sim.step()
+    full = sim.qvel.clone()
+    sim.set_state(before)
+    sim.decimation -= 1
+    sim.step()
+    sim.decimation += 1
+    three = sim.qvel.clone()
+    sim.set_state(before)
+    sim.step()
+    torch.testing.assert_close(sim.qvel, full, atol=0, rtol=0)
+    env._update_state(advance_timers=True)
+    expected = (full - three)[:, env._i_qvel] / env.sim_cfg.physics_dt
+    torch.testing.assert_close(env.state.joint_acc, expected)
+    per_policy_step = (full - before["qvel"])[:, env._i_qvel] / env.step_dt
+    assert not torch.allclose(env.state.joint_acc, per_policy_step, atol=1e-2)
+
+
+def test_foot_terrain_height_is_the_mean_of_a_3x3_scan_under_each_foot(rough_env):
+    """reference.md §3: 0.1 x 0.1 m at 0.05 m, yaw-aligned, the mean hit height; on rough ground one point under the
+    foot reads differently."""
+    env, sim = rough_env, rough_env.sim
+    saved = sim.qpos.clone()
+    try:
+        # spread the robots over the whole terrain (centred on the origin), off the flat spawn platforms
+        extent = torch.tensor(env.terrain.heights.shape[::-1], dtype=torch.float32) * env.terrain.cfg.horizontal_scale
+        spread = torch.rand(env.num_envs, 2, generator=torch.Generator().manual_seed(1)) - 0.5
+        sim.qpos[:, 0:2] = spread * extent * 0.8
+        sim.refresh()
+        env._update_state(advance_timers=False)
+        _check_foot_scan(env)
+    finally:
+        sim.qpos.copy_(saved)
+        sim.refresh()
+        env._update_state(advance_timers=False)
+
+
+def _check_foot_scan(env):
+    from faultloco.envs.math import rotate_xy
+    from faultloco.envs.observations import foot_scan_points
+
+    s = env.state
+    grid = rotate_xy(foot_scan_points()[None, None], s.base_yaw[:, None, None])  # [N, 1, 9, 2]
+    xy = s.foot_pos_w[:, :, None, :2] + grid
+    expected = env.terrain.height_at(xy.reshape(-1, 2)).reshape(env.num_envs, 4, 9).mean(-1)
+    torch.testing.assert_close(s.foot_terrain_h, expected, atol=1e-6, rtol=0)
+    centre = env.terrain.height_at(s.foot_pos_w[..., :2].reshape(-1, 2)).reshape(env.num_envs, 4)
+    assert float((centre - s.foot_terrain_h).abs().max()) > 1e-3, "the scan must differ from one point somewhere"
+
+
+def test_contact_peak_spans_the_last_three_physics_steps():
+    """IsaacLab's ContactSensor (history_length 3) updates every physics step; a foot landing hard peaks in the first
+    substep, which the 3-step history leaves out."""
+    env = make_env("go2_flat", 2, "cpu", **NO_RANDOMIZATION)
+    sim = env.sim
+    for _ in range(25):
+        env.step(torch.zeros(env.num_envs, 12))
+    sim.qvel[:, 2] = -1.0  # the standing robot hits the ground
+    before, decimation = sim.get_state(), sim.decimation
+    per_substep = []
+    sim.decimation = 1
+    try:
+        for _ in range(decimation):
+            sim.step()
+            per_substep.append(torch.linalg.norm(sim.contact_force, dim=-1))
+    finally:
+        sim.decimation = decimation
+    per_substep = torch.stack(per_substep)
+    sim.set_state(before)
+    sim.step()
+    torch.testing.assert_close(sim.peak_contact_force, per_substep[1:].amax(0))
+    assert bool((per_substep[0, :, 13:17] > per_substep[1:, :, 13:17].amax(0)).any()), "the landing peaks first"
+
+
+def test_contact_history_is_checked():
+    from faultloco.envs.sim import SimCfg
+
+    with pytest.raises(ValueError, match="contact_history"):
+        SimCfg.from_dict({"contact_history": 5})

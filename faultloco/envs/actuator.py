@@ -69,7 +69,7 @@ def contact_peak_kernel(
     peak_force: wp.array2d(dtype=float),
     last_force: wp.array2d(dtype=wp.vec3),
 ):
-    """Per (world, watched body): net contact force of this substep and its peak over the policy step.
+    """Per (world, watched body): net contact force of this substep and its peak over the contact history.
 
     ``cfrc_ext`` is the com-based external wrench (rot:lin) = applied perturbation + contacts; subtracting
     ``xfrc_applied``'s force leaves the contact force alone (pushes and wrenches on the base do not count).

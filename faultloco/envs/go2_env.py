@@ -29,7 +29,7 @@ from faultloco.envs.curriculum import TerrainCurriculum
 from faultloco.envs.faults import FaultManager
 from faultloco.envs.math import quat_rotate, quat_rotate_inverse, rotate_xy, yaw_of
 from faultloco.envs.terminations import time_out
-from faultloco.envs.observations import ObservationManager, pose_scan_points
+from faultloco.envs.observations import ObservationManager, foot_scan_points, pose_scan_points
 from faultloco.envs.randomization import DomainRandomizer
 from faultloco.envs.rewards import RewardManager
 from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
@@ -150,7 +150,9 @@ class FaultLocoEnv(VecEnv):
         self._scan_points = self.observations.height_scan_points() if self.observations.height_scan_dim else (
             torch.zeros(0, 2, device=dev)
         )
-        self._all_scan_points = torch.cat((self._pose_points, self._scan_points), dim=0)
+        self._foot_points = foot_scan_points().to(dev)
+        # one rotation by the base yaw for all three grids: the feet's, the pose scan's and the height scan's
+        self._all_scan_points = torch.cat((self._foot_points, self._pose_points, self._scan_points), dim=0)
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
@@ -175,7 +177,6 @@ class FaultLocoEnv(VecEnv):
         self.actions = torch.zeros(n, 12, device=dev)
         self.prev_actions = torch.zeros(n, 12, device=dev)
         self.prev_prev_actions = torch.zeros(n, 12, device=dev)
-        self.prev_joint_vel = torch.zeros(n, 12, device=dev)
         self.kp_scale = torch.ones(n, 12, device=dev)
         self.kd_scale = torch.ones(n, 12, device=dev)
         self.spawn_xy = torch.zeros(n, 2, device=dev)
@@ -397,9 +398,8 @@ class FaultLocoEnv(VecEnv):
         s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
         s.joint_pos = qpos[:, self._i_qpos]
         joint_vel = qvel[:, self._i_qvel]
-        if advance_timers:
-            s.joint_acc = (joint_vel - self.prev_joint_vel) / self.step_dt
-            self.prev_joint_vel.copy_(joint_vel)
+        if advance_timers:  # over the last physics step, as IsaacLab differences joint velocities
+            s.joint_acc = (joint_vel - sim.qvel_prev_physics_step[:, self._i_qvel]) / self.sim_cfg.physics_dt
         s.joint_vel = joint_vel
         s.joint_torque = sim.applied_torque
         s.default_joint_pos = self.default_joint_pos
@@ -424,15 +424,18 @@ class FaultLocoEnv(VecEnv):
         s.com_pos_w = sim.subtree_com[:, self._base]
         # one terrain lookup for the feet, the pose scan and the height scan (one set of kernels, not three)
         s.base_yaw = yaw_of(quat)
-        n_pose = self._pose_points.shape[0]
+        n_foot, n_pose = self._foot_points.shape[0], self._pose_points.shape[0]
         with_scan = height_scan and self._scan_points.shape[0] > 0
-        points = self._all_scan_points if with_scan else self._all_scan_points[:n_pose]
-        scan_xy = s.base_pos_w[:, None, :2] + rotate_xy(points[None], s.base_yaw[:, None])
-        heights = self.terrain.height_at(torch.cat((foot_pos[..., :2], scan_xy), dim=1))
-        s.foot_terrain_h = heights[:, :4]
-        s.pose_scan_h = heights[:, 4 : 4 + n_pose]
+        points = self._all_scan_points if with_scan else self._all_scan_points[: n_foot + n_pose]
+        offsets = rotate_xy(points[None], s.base_yaw[:, None])  # [N, P, 2], yaw-aligned
+        foot_xy = (foot_pos[:, :, None, :2] + offsets[:, None, :n_foot]).flatten(1, 2)  # [N, 4 * n_foot, 2]
+        scan_xy = s.base_pos_w[:, None, :2] + offsets[:, n_foot:]
+        heights = self.terrain.height_at(torch.cat((foot_xy, scan_xy), dim=1))
+        n_feet = foot_pos.shape[1] * n_foot
+        s.foot_terrain_h = heights[:, :n_feet].unflatten(1, (-1, n_foot)).mean(-1)
+        s.pose_scan_h = heights[:, n_feet : n_feet + n_pose]
         if with_scan:
-            s.height_scan_h = heights[:, 4 + n_pose :]
+            s.height_scan_h = heights[:, n_feet + n_pose :]
 
         f = self.faults
         s.joint_health, s.leg_ok, s.num_legs_down = f.joint_health, f.leg_ok, f.num_legs_down
@@ -491,7 +494,7 @@ class FaultLocoEnv(VecEnv):
         self.curriculum.start_paths(mask, yaw)
 
         m = mask.unsqueeze(-1)
-        for buf in (self.actions, self.prev_actions, self.prev_prev_actions, self.prev_joint_vel):
+        for buf in (self.actions, self.prev_actions, self.prev_prev_actions):
             buf.masked_fill_(m, 0.0)
         self.episode_length.masked_fill_(mask, 0)
         self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
@@ -528,7 +531,7 @@ class FaultLocoEnv(VecEnv):
         return [torch.nonzero(m).flatten().tolist() for m in self.faults.class_masks.cpu()]
 
     # ------------------------------------------------------------------ state for resume
-    _BUFFERS = ("episode_length", "actions", "prev_actions", "prev_prev_actions", "prev_joint_vel", "kp_scale",
+    _BUFFERS = ("episode_length", "actions", "prev_actions", "prev_prev_actions", "kp_scale",
                 "kd_scale", "spawn_xy", "ext_force_b", "ext_torque_b", "nonfinite_count", "runaway_count",
                 "overflow_count")
 

@@ -57,6 +57,12 @@ def pose_scan_points() -> torch.Tensor:
     return grid_points((0.6, 0.6), 0.2)
 
 
+def foot_scan_points() -> torch.Tensor:
+    """The 3 x 3 grid (0.1 m at 0.05 m) under each foot whose mean is `foot_terrain_h`, as the reference's foot
+    scanners: one point would read a step edge as all or nothing."""
+    return grid_points((0.1, 0.1), 0.05)
+
+
 def _scan_relative(base_z: torch.Tensor, hit_z: torch.Tensor, offset: float, clip: float) -> torch.Tensor:
     """base_z - hit_z - offset with nan -> 0, +-inf -> +-clip, clipped to ±clip (reference §3 heightmap)."""
     x = base_z[:, None] - hit_z - offset

@@ -75,6 +75,9 @@ class SimCfg:
     # Contacts deeper than this (m) are dropped before the solver sees them: MuJoCo-Warp's heightfield collision
     # sometimes reports metres of penetration for a resting foot (faultloco/envs/contact_filter.py). null: off.
     max_contact_depth: float | None = None
+    # Contact forces count over the last contact_history physics steps of a policy step (the max of their norms),
+    # as IsaacLab's ContactSensor with history_length 3 (the reference's), updated at every physics step.
+    contact_history: int = 3
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -95,6 +98,9 @@ class SimCfg:
             raise ValueError(f"sim.max_qvel must be positive, got {out.max_qvel!r}")
         if out.max_contact_depth is not None and not out.max_contact_depth > 0:
             raise ValueError(f"sim.max_contact_depth must be positive or null, got {out.max_contact_depth!r}")
+        if not 1 <= out.contact_history <= out.decimation:
+            raise ValueError(f"sim.contact_history must be between 1 and sim.decimation ({out.decimation}) physics "
+                             f"steps, got {out.contact_history!r}")
         return out
 
 
@@ -205,6 +211,8 @@ class Simulation:
         d, m = self.data, self.model
         self.qpos = t(d.qpos)
         self.qvel = t(d.qvel)
+        self._qvel_prev_physics_step = wp.zeros_like(d.qvel)
+        self.qvel_prev_physics_step = t(self._qvel_prev_physics_step)  # qvel before the last mjw.step of a step
         self.qacc_warmstart = t(d.qacc_warmstart)
         self.ctrl = t(d.ctrl)
         self.xpos = t(d.xpos)
@@ -236,8 +244,12 @@ class Simulation:
     # ------------------------------------------------------------------ stepping
     def _launch_step(self) -> None:
         m, d = self.model, self.data
-        self._peak_force.zero_()
-        for _ in range(self.decimation):
+        first_counted = max(0, self.decimation - self.cfg.contact_history)
+        for substep in range(self.decimation):
+            if substep == first_counted:
+                self._peak_force.zero_()
+            if substep == self.decimation - 1:  # joint accelerations are differenced over one physics step
+                wp.copy(self._qvel_prev_physics_step, d.qvel)
             wp.launch(
                 pd_dc_motor_kernel,
                 dim=(self.num_worlds, self.num_joints),
@@ -364,6 +376,7 @@ class Simulation:
         m = mask.unsqueeze(-1)
         self.qpos.copy_(torch.where(m, qpos, self.qpos))
         self.qvel.copy_(torch.where(m, qvel, self.qvel))
+        self.qvel_prev_physics_step.copy_(torch.where(m, qvel, self.qvel_prev_physics_step))  # at rest: no acceleration
         self.qacc_warmstart.masked_fill_(m, 0.0)
         self.ctrl.masked_fill_(m, 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
@@ -375,8 +388,8 @@ class Simulation:
         """Replace every per-world buffer that a non-finite step may have poisoned (state, sensors, forces)."""
         m = mask.unsqueeze(-1)
         self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        for t in (self.qvel, self.qacc_warmstart, self.ctrl, self.sensordata, self.applied_torque,
-                  self.peak_contact_force):
+        for t in (self.qvel, self.qvel_prev_physics_step, self.qacc_warmstart, self.ctrl, self.sensordata,
+                  self.applied_torque, self.peak_contact_force):
             t.masked_fill_(m, 0.0)
         self.contact_force.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
