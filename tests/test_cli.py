@@ -523,6 +523,21 @@ def test_probe_mirror_frame_scores_every_rule(runs, tmp_path, monkeypatch):
         assert all(0.0 <= v <= 1.0 for m in rule.values() for v in m.values())
 
 
+def test_probe_joint_acc_compares_the_two_time_bases(runs, tmp_path, monkeypatch):
+    """results/scripts/probe_joint_acc.py: both sums are counted over the same env steps and positive, for the MoE
+    and the MLP (whose policy has no routing settings)."""
+    probe = _load_script("probe_joint_acc", monkeypatch)
+    for name in ("moe", "mlp"):
+        out = tmp_path / f"{name}.json"
+        assert probe.main(["--run", str(runs[name]), "--num-envs", "4", "--steps", "5", "--skip", "1",
+                           "--out", str(out)]) == 0
+        result = json.loads(out.read_text())
+        assert result["env_steps_counted"] > 0
+        assert result["sum_sq_joint_acc_over_physics_step"] > 0 and result["sum_sq_joint_acc_over_policy_step"] > 0
+        assert result["ratio"] == pytest.approx(
+            result["sum_sq_joint_acc_over_physics_step"] / result["sum_sq_joint_acc_over_policy_step"])
+
+
 def _same_tensors(a, b, where: str = "") -> list[str]:
     """Paths of the tensors that differ between two nested checkpoint structures."""
     if isinstance(a, dict):
