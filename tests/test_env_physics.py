@@ -162,5 +162,7 @@ def test_contact_peak_spans_the_last_three_physics_steps():
 def test_contact_history_is_checked():
     from faultloco.envs.sim import SimCfg
 
-    with pytest.raises(ValueError, match="contact_history"):
-        SimCfg.from_dict({"contact_history": 5})
+    for bad in (0, 1.5):
+        with pytest.raises(ValueError, match="contact_history"):
+            SimCfg.from_dict({"contact_history": bad})
+    assert SimCfg.from_dict({"decimation": 2}).contact_history == 3  # counts the whole policy step

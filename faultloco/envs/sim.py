@@ -76,7 +76,8 @@ class SimCfg:
     # sometimes reports metres of penetration for a resting foot (faultloco/envs/contact_filter.py). null: off.
     max_contact_depth: float | None = None
     # Contact forces count over the last contact_history physics steps of a policy step (the max of their norms),
-    # as IsaacLab's ContactSensor with history_length 3 (the reference's), updated at every physics step.
+    # as IsaacLab's ContactSensor with history_length 3 (the reference's), updated at every physics step. A
+    # history longer than the policy step (decimation) counts the whole policy step.
     contact_history: int = 3
     batched_fields: list[str] = field(
         default_factory=lambda: [
@@ -98,9 +99,9 @@ class SimCfg:
             raise ValueError(f"sim.max_qvel must be positive, got {out.max_qvel!r}")
         if out.max_contact_depth is not None and not out.max_contact_depth > 0:
             raise ValueError(f"sim.max_contact_depth must be positive or null, got {out.max_contact_depth!r}")
-        if not 1 <= out.contact_history <= out.decimation:
-            raise ValueError(f"sim.contact_history must be between 1 and sim.decimation ({out.decimation}) physics "
-                             f"steps, got {out.contact_history!r}")
+        if not (isinstance(out.contact_history, int) and out.contact_history >= 1):
+            raise ValueError(f"sim.contact_history must be a whole number of physics steps >= 1, "
+                             f"got {out.contact_history!r}")
         return out
 
 
