@@ -166,3 +166,14 @@ def test_contact_history_is_checked():
         with pytest.raises(ValueError, match="contact_history"):
             SimCfg.from_dict({"contact_history": bad})
     assert SimCfg.from_dict({"decimation": 2}).contact_history == 3  # counts the whole policy step
+
+
+def test_each_foot_draws_its_own_friction(rough_env):
+    """randomization.yaml: IsaacLab gives every collision shape its own material bucket, so the four feet of one
+    robot slip differently; the drawn values reach MuJoCo's geom_friction."""
+    env = rough_env
+    feet = torch.as_tensor(env.index.foot_geom_ids)
+    friction = env.sim.model_fields["geom_friction"][:, feet, 0]  # [N, 4]
+    torch.testing.assert_close(friction, env.randomizer.values()["foot_friction"])
+    assert bool(((friction >= 0.2) & (friction <= 1.25)).all())
+    assert bool((friction.max(-1).values - friction.min(-1).values > 1e-3).all()), friction

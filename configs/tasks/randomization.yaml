@@ -8,7 +8,8 @@ randomization:
     enabled: true
     mode: startup
     range: [0.2, 1.25]
-    per: env                    # env: one value for all robot geoms; foot: each foot its own value
+    per: foot                   # foot: each foot its own value (IsaacLab draws a material bucket per collision
+                                # shape; the other geoms are frictionless, condim 1); env: one value for all
   base_mass:                    # kg added to the base (applied before link_mass scaling)
     enabled: true
     mode: startup
