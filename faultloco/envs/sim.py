@@ -213,7 +213,9 @@ class Simulation:
         self.qpos = t(d.qpos)
         self.qvel = t(d.qvel)
         self._qvel_prev_physics_step = wp.zeros_like(d.qvel)
-        self.qvel_prev_physics_step = t(self._qvel_prev_physics_step)  # qvel before the last mjw.step of a step
+        # qvel before the last mjw.step of a step: written by every step before anything reads it, so resets,
+        # sanitizing and the saved state leave it alone
+        self.qvel_prev_physics_step = t(self._qvel_prev_physics_step)
         self.qacc_warmstart = t(d.qacc_warmstart)
         self.ctrl = t(d.ctrl)
         self.xpos = t(d.xpos)
@@ -377,7 +379,6 @@ class Simulation:
         m = mask.unsqueeze(-1)
         self.qpos.copy_(torch.where(m, qpos, self.qpos))
         self.qvel.copy_(torch.where(m, qvel, self.qvel))
-        self.qvel_prev_physics_step.copy_(torch.where(m, qvel, self.qvel_prev_physics_step))  # at rest: no acceleration
         self.qacc_warmstart.masked_fill_(m, 0.0)
         self.ctrl.masked_fill_(m, 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
@@ -389,8 +390,8 @@ class Simulation:
         """Replace every per-world buffer that a non-finite step may have poisoned (state, sensors, forces)."""
         m = mask.unsqueeze(-1)
         self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        for t in (self.qvel, self.qvel_prev_physics_step, self.qacc_warmstart, self.ctrl, self.sensordata,
-                  self.applied_torque, self.peak_contact_force):
+        for t in (self.qvel, self.qacc_warmstart, self.ctrl, self.sensordata, self.applied_torque,
+                  self.peak_contact_force):
             t.masked_fill_(m, 0.0)
         self.contact_force.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
