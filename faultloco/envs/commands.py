@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 
 from faultloco.config import merge_defaults as _merge
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 _DEFAULTS = {
     "ranges": {"lin_vel_x": [-0.3, 0.3], "lin_vel_y": [-0.25, 0.25], "ang_vel_z": [-0.3, 0.3]},
@@ -87,13 +88,13 @@ class CommandManager:
         self._publish((t >= self.stand_start) & (t < self.stand_end))
         return self.commands
 
+    _STATE = ("sampled", "commands", "standing_env")
+
     def get_state(self) -> dict[str, torch.Tensor]:
         """Command state, for exact resume."""
-        keys = ("sampled", "commands", "standing_env")
-        return {k: getattr(self, k).clone() for k in keys}
+        return tensor_state(self, self._STATE)
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore get_state() output."""
-        for key in ("sampled", "commands", "standing_env"):
-            getattr(self, key).copy_(state[key].to(self.device))
+        load_tensor_state(self, self._STATE, state)
         self.should_move.copy_(self.commands.norm(dim=1) > self.move_threshold)

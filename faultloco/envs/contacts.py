@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
+
 
 class FootTimers:
     """Tracks per-foot phase timers of N envs; everything in place, no host sync."""
@@ -39,8 +41,7 @@ class FootTimers:
     _STATE = ("air_time", "contact_time", "last_air_time", "last_contact_time", "swing_peak_z", "in_contact")
 
     def get_state(self) -> dict[str, torch.Tensor]:
-        return {k: getattr(self, k).clone() for k in self._STATE}
+        return tensor_state(self, self._STATE)
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        for k in self._STATE:
-            getattr(self, k).copy_(state[k])
+        load_tensor_state(self, self._STATE, state)

@@ -29,6 +29,7 @@ import copy
 import torch
 
 from faultloco.envs.faults import EXPERT_NAMES, canonical_name
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 MODES = ("game", "tracking", "random_capped", "fixed")
 
@@ -214,12 +215,12 @@ class TerrainCurriculum:
         """Mean terrain level over envs (0-d, for logging)."""
         return self.levels.float().mean()
 
+    _STATE = ("levels", "cols", "path_xy", "path_yaw")
+
     def get_state(self) -> dict[str, torch.Tensor]:
         """Levels, columns and the commanded paths (tracking mode), for exact resume."""
-        return {k: getattr(self, k).clone() for k in ("levels", "cols", "path_xy", "path_yaw")}
+        return tensor_state(self, self._STATE)
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore get_state() output (checkpoints before the paths were saved hold levels and columns only)."""
-        for key in ("levels", "cols", "path_xy", "path_yaw"):
-            if key in state:
-                getattr(self, key).copy_(state[key].to(self.device))
+        load_tensor_state(self, self._STATE, state, optional=("path_xy", "path_yaw"))

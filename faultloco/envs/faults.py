@@ -31,6 +31,7 @@ import torch
 import yaml
 
 from faultloco.config import merge_defaults as _merge
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_TYPES = ("hip", "thigh", "calf")
@@ -456,13 +457,13 @@ class FaultManager:
             raise ValueError(f"fault pattern {canon!r} is not in the active set {self.class_names}")
         self._fixed_class = self.class_names.index(canon)
 
+    _STATE = ("pattern", "onset_step", "started", "lock_pos", "weak_factor")
+
     def get_state(self) -> dict[str, torch.Tensor]:
         """Per-env fault state, for exact resume."""
-        keys = ("pattern", "onset_step", "started", "lock_pos", "weak_factor")
-        return {k: getattr(self, k).clone() for k in keys}
+        return tensor_state(self, self._STATE)
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore get_state() output and recompute the outputs."""
-        for key, value in state.items():
-            getattr(self, key).copy_(value.to(self.device))
+        load_tensor_state(self, self._STATE, state)
         self._refresh()

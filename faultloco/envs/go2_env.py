@@ -32,6 +32,7 @@ from faultloco.envs.terminations import time_out
 from faultloco.envs.observations import ObservationManager, foot_scan_points, pose_scan_points
 from faultloco.envs.randomization import DomainRandomizer
 from faultloco.envs.rewards import RewardManager
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
 from faultloco.envs.state import StepState
 from faultloco.envs.terminations import TerminationManager
@@ -558,7 +559,7 @@ class FaultLocoEnv(VecEnv):
         last observations (about 12 kB per env). With get_state() a run steps on as if never stopped."""
         return {
             "sim": self.sim.get_state(),
-            "buffers": {k: getattr(self, k).clone() for k in self._BUFFERS},
+            "buffers": tensor_state(self, self._BUFFERS),
             "feet": self.feet.get_state(),
             "randomizer": self.randomizer.get_state(),
             "observations": self.observations.get_state(),
@@ -572,8 +573,7 @@ class FaultLocoEnv(VecEnv):
         if set(saved) != set(self._obs.keys()):
             raise ValueError(f"saved observation groups {sorted(saved)} differ from the env's {sorted(self._obs.keys())}")
         self.sim.set_state(state["sim"])
-        for key in self._BUFFERS:
-            getattr(self, key).copy_(state["buffers"][key])
+        load_tensor_state(self, self._BUFFERS, state["buffers"])
         self.feet.set_state(state["feet"])
         self.randomizer.set_state(state["randomizer"])
         self.observations.set_state(state["observations"])

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import torch
 
 from faultloco.envs.math import pose_scan_halves, roll_pitch_from_gravity, rotate_xy, terrain_pitch
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.state import NUM_LEGS, StepState
 
 RewardFn = Callable[..., torch.Tensor]
@@ -419,16 +420,17 @@ class RewardManager:
         self.episode_sums += self.step_terms
         return self.step_terms.sum(-1)
 
+    _STATE = ("episode_sums", "nonfinite_count")
+
     def get_state(self) -> dict[str, torch.Tensor]:
         """Episode sums (the logged episode rewards) and the non-finite counter, for exact resume."""
-        return {"episode_sums": self.episode_sums.clone(), "nonfinite_count": self.nonfinite_count.clone()}
+        return tensor_state(self, self._STATE)
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         if state["episode_sums"].shape != self.episode_sums.shape:
             raise ValueError(f"reward state holds {state['episode_sums'].shape[1]} terms, the task "
                              f"{self.episode_sums.shape[1]} ({self.names})")
-        self.episode_sums.copy_(state["episode_sums"])
-        self.nonfinite_count.copy_(state["nonfinite_count"])
+        load_tensor_state(self, self._STATE, state)
 
     def reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         """Log and clear the episode sums of the envs in `mask` (bool [N]).
