@@ -159,6 +159,41 @@ def test_contact_peak_spans_the_last_three_physics_steps():
     assert bool((per_substep[0, :, 13:17] > per_substep[1:, :, 13:17].amax(0)).any()), "the landing peaks first"
 
 
+def test_foot_timers_advance_at_every_physics_step():
+    """IsaacLab's ContactSensor (track_air_time) advances air and contact times at every 5 ms physics step from the
+    current net force: the timers must follow that rule substep by substep, not count whole 20 ms policy steps."""
+    env = make_env("go2_flat", 2, "cpu", **NO_RANDOMIZATION)
+    sim, dt = env.sim, env.sim_cfg.physics_dt
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        env.step(torch.randn(env.num_envs, 12, generator=gen))
+    timers = sim.contact_timers
+    expected = {name: t.clone() for name, t in timers.items()}
+    decimation, transitions = sim.decimation, 0
+    sim.decimation = 1
+    try:
+        for substep in range(40):
+            if substep % decimation == 0:  # a new random joint target every policy step: the feet lift and land
+                sim.target.copy_(env.default_joint_pos + 0.6 * torch.randn(env.num_envs, 12, generator=gen))
+            sim.step()
+            contact = torch.linalg.norm(sim.contact_force[:, 13:17], dim=-1) > env.sim_cfg.contact_force_threshold
+            air, touch = expected["air_time"], expected["contact_time"]
+            transitions += int(((air > 0) & contact).sum() + ((touch > 0) & ~contact).sum())
+            expected["last_air_time"] = torch.where((air > 0) & contact, air + dt, expected["last_air_time"])
+            expected["last_contact_time"] = torch.where((touch > 0) & ~contact, touch + dt,
+                                                        expected["last_contact_time"])
+            expected["air_time"] = torch.where(contact, torch.zeros_like(air), air + dt)
+            expected["contact_time"] = torch.where(contact, touch + dt, torch.zeros_like(touch))
+            for name in expected:
+                torch.testing.assert_close(timers[name], expected[name], atol=1e-5, rtol=0, msg=name)
+    finally:
+        sim.decimation = decimation
+    assert transitions > 0, "the random targets must make some foot lift off or land"
+    steps = torch.cat([t.flatten() for t in timers.values()]) / (decimation * dt)
+    assert bool(((steps - steps.round()).abs() > 0.1).any()), "some phase must end between policy steps"
+    assert env.feet.air_time.data_ptr() == timers["air_time"].data_ptr(), "the env reads the simulation's timers"
+
+
 def test_contact_history_is_checked():
     from faultloco.envs.sim import SimCfg
 
@@ -166,6 +201,8 @@ def test_contact_history_is_checked():
         with pytest.raises(ValueError, match="contact_history"):
             SimCfg.from_dict({"contact_history": bad})
     assert SimCfg.from_dict({"decimation": 2}).contact_history == 3  # counts the whole policy step
+    with pytest.raises(ValueError, match="contact_force_threshold"):
+        SimCfg.from_dict({"contact_force_threshold": -1.0})
 
 
 def test_each_foot_draws_its_own_friction(rough_env):

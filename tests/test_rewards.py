@@ -197,6 +197,15 @@ def test_feet_air_time_target_met_is_one_per_foot():
     assert R.feet_air_time(s).tolist() == pytest.approx([4.0, 3.0])
 
 
+def test_feet_air_time_takes_the_phase_from_the_timers_not_the_contact_history():
+    # the foot lifted off in the last physics step: the 15 ms contact flag still says contact, the timers say air
+    s = state(1)
+    s.should_move[:] = True
+    s.foot_contact[:] = True
+    s.foot_air_time[:] = 0.125  # half the air target on every foot
+    assert R.feet_air_time(s).tolist() == pytest.approx([2.0])
+
+
 def test_feet_air_time_overshoot_undershoot_and_standing():
     s = state(3)
     s.should_move[:2] = True

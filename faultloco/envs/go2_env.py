@@ -104,9 +104,11 @@ class FaultLocoEnv(VecEnv):
             actuator_id=ix.actuator_ids.tolist(),
             velocity_limit=go2.VELOCITY_LIMITS_TYPE_MAJOR.tolist(),
         )
-        # Contact bodies watched by the peak-force kernel: base, hips, thighs, calves (the 13 of StepState), feet.
+        # Contact bodies watched by the contact-sensor kernel: base, hips, thighs, calves (the 13 of StepState), then
+        # the feet, whose air and contact times it keeps at every physics step.
         self._contact_bodies = ix.body_contact_ids.tolist() + ix.foot_body_ids.tolist()
-        self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies)
+        self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies,
+                              timed_bodies=range(13, 17))
         # device-side index tensors, built once (indexing with numpy arrays would copy them every step)
         as_idx = lambda a: torch.as_tensor(a, dtype=torch.long, device=self.device)  # noqa: E731
         self._i_qpos, self._i_qvel = as_idx(ix.qpos_adr), as_idx(ix.qvel_adr)
@@ -183,7 +185,7 @@ class FaultLocoEnv(VecEnv):
         self.spawn_xy = torch.zeros(n, 2, device=dev)
         self.ext_force_b = torch.zeros(n, 3, device=dev)
         self.ext_torque_b = torch.zeros(n, 3, device=dev)
-        self.feet = FootTimers(n, 4, dev)
+        self.feet = FootTimers(self.sim.contact_timers)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
         self.runaway_count = torch.zeros((), dtype=torch.long, device=dev)
         self.overflow_count = torch.zeros((), dtype=torch.long, device=dev)
@@ -411,12 +413,12 @@ class FaultLocoEnv(VecEnv):
         foot_pos = sim.site_xpos[:, self._i_foot_sites]
         s.foot_pos_w = foot_pos
         s.foot_vel_w = self._point_velocity(self._i_foot_bodies, foot_pos)
-        peak = sim.peak_contact_force
-        s.foot_contact = peak[:, 13:17] > 1.0
+        peak, threshold = sim.peak_contact_force, self.sim_cfg.contact_force_threshold
+        s.foot_contact = peak[:, 13:17] > threshold
         s.foot_force_w = sim.contact_force[:, 13:17]
-        s.body_contact = peak[:, 0:13] > 1.0
+        s.body_contact = peak[:, 0:13] > threshold
         if advance_timers:
-            self.feet.update(s.foot_contact, foot_pos[..., 2], self.step_dt)
+            self.feet.update(s.foot_contact, foot_pos[..., 2])
         s.foot_air_time, s.foot_contact_time = self.feet.air_time, self.feet.contact_time
         s.last_air_time, s.last_contact_time = self.feet.last_air_time, self.feet.last_contact_time
         s.foot_swing_peak_z = self.feet.swing_peak_z

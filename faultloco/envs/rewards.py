@@ -218,10 +218,12 @@ def feet_air_time(
 ) -> torch.Tensor:
     """Note C: per healthy foot min(t/T, 1) - (exp(min(2 max((t-T)/T, 0), 20)) - 1), clipped ±1, x should_move.
 
-    t is the current phase's duration, T its target (0.47 s in contact, 0.25 s in air).
+    t is the current phase's duration, T its target (0.47 s in contact, 0.25 s in air). The phase is the timers'
+    own (IsaacLab's ``contact_time > 0``: the last physics step), not the contact flag over the contact history.
     """
-    t = torch.where(s.foot_contact, s.foot_contact_time, s.foot_air_time)
-    target = torch.where(s.foot_contact, contact_target, air_target)
+    in_contact = s.foot_contact_time > 0.0
+    t = torch.where(in_contact, s.foot_contact_time, s.foot_air_time)
+    target = torch.where(in_contact, contact_target, air_target)
     ratio = t / target
     overshoot = torch.exp((2.0 * (ratio - 1.0).clamp(min=0.0)).clamp(max=max_exponent)) - 1.0
     r = (ratio.clamp(max=1.0) - overshoot).clamp(-1.0, 1.0)

@@ -4,7 +4,7 @@ What it owns and why:
 - ``Model``/``Data`` with explicit ``nconmax``/``njmax`` (MuJoCo-Warp's defaults balloon with a heightfield).
 - Per-world model fields for domain randomization, expanded *before* any graph is captured (a graph bakes
   array pointers; replacing an array afterwards would make it read stale memory).
-- The step graph: ``decimation x (actuator kernel -> mjw.step -> contact-peak kernel)``, then one
+- The step graph: ``decimation x (actuator kernel -> mjw.step -> contact-sensor kernel)``, then one
   kinematics refresh graph after resets so that body/site positions match ``qpos``. On CPU the same
   launches run as a plain loop (Warp runs on both; one code path).
 - Zero-copy torch views of the state (``wp.to_torch``) and of the actuator parameters, so the env writes
@@ -16,6 +16,7 @@ What it owns and why:
 from __future__ import annotations
 
 import gc
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -25,7 +26,7 @@ import torch
 import warp as wp
 
 from faultloco.envs import contact_filter
-from faultloco.envs.actuator import MAX_DELAY, contact_peak_kernel, pd_dc_motor_kernel
+from faultloco.envs.actuator import MAX_DELAY, contact_sensor_kernel, pd_dc_motor_kernel
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
 wp.config.quiet = True
@@ -79,6 +80,9 @@ class SimCfg:
     # as IsaacLab's ContactSensor with history_length 3 (the reference's), updated at every physics step. A
     # history longer than the policy step (decimation) counts the whole policy step.
     contact_history: int = 3
+    # A watched body is in contact above this net force (N), for its air and contact timers (IsaacLab's
+    # ContactSensor force_threshold) and for the env's contact flags.
+    contact_force_threshold: float = 1.0
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -102,6 +106,8 @@ class SimCfg:
         if not (isinstance(out.contact_history, int) and out.contact_history >= 1):
             raise ValueError(f"sim.contact_history must be a whole number of physics steps >= 1, "
                              f"got {out.contact_history!r}")
+        if not (isinstance(out.contact_force_threshold, (int, float)) and out.contact_force_threshold >= 0):
+            raise ValueError(f"sim.contact_force_threshold must be a force >= 0 (N), got {out.contact_force_threshold!r}")
         return out
 
 
@@ -126,7 +132,10 @@ class Simulation:
         cfg: SimCfg,
         actuators: ActuatorLayout,
         contact_bodies: list[int],
+        timed_bodies: Sequence[int] = (),
     ) -> None:
+        """``contact_bodies``: MuJoCo body ids whose net contact force is watched. ``timed_bodies``: positions in
+        ``contact_bodies`` whose air and contact times are kept at every physics step (the feet)."""
         self.cfg = cfg
         self.num_worlds = num_worlds
         self.torch_device = torch.device(device)
@@ -151,7 +160,7 @@ class Simulation:
                 mjm, mjd, nworld=num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax
             )
             self._make_actuator_arrays(actuators)
-            self._make_contact_arrays(contact_bodies)
+            self._make_contact_arrays(contact_bodies, list(timed_bodies))
             self._dropped_contacts = wp.zeros(num_worlds, dtype=int)
             if cfg.max_contact_depth is not None:
                 contact_filter.install(self.data, cfg.max_contact_depth, self._dropped_contacts)
@@ -201,11 +210,22 @@ class Simulation:
         self._torque_history = wp.zeros((n, MAX_DELAY + 1, j), dtype=float)
         self._applied = wp.zeros((n, j), dtype=float)
 
-    def _make_contact_arrays(self, bodies: list[int]) -> None:
+    def _make_contact_arrays(self, bodies: list[int], timed: list[int]) -> None:
+        if any(not 0 <= k < len(bodies) for k in timed) or len(set(timed)) != len(timed):
+            raise ValueError(f"timed_bodies must be distinct positions in contact_bodies (0..{len(bodies) - 1}), "
+                             f"got {timed}")
         self.num_contact_bodies = len(bodies)
         self._contact_bodies = wp.array(bodies, dtype=int)
         self._peak_force = wp.zeros((self.num_worlds, len(bodies)), dtype=float)
         self._last_force = wp.zeros((self.num_worlds, len(bodies)), dtype=wp.vec3)
+        slot = [-1] * len(bodies)
+        for i, k in enumerate(timed):
+            slot[k] = i
+        self._timer_slot = wp.array(slot, dtype=int)
+        shape = (self.num_worlds, max(len(timed), 1))  # a zero-width array would not launch; slot -1 skips it
+        self._timers = {name: wp.zeros(shape, dtype=float)
+                        for name in ("air_time", "contact_time", "last_air_time", "last_contact_time")}
+        self._num_timed = len(timed)
 
     def _make_views(self) -> None:
         t = wp.to_torch
@@ -241,6 +261,8 @@ class Simulation:
         self.dropped_contacts = t(self._dropped_contacts)  # per world, since construction (contact filter)
         self.peak_contact_force = t(self._peak_force)
         self.contact_force = t(self._last_force)
+        # air and contact times of the timed bodies, [N, len(timed_bodies)], advanced at every physics step
+        self.contact_timers = {name: t(arr)[:, : self._num_timed] for name, arr in self._timers.items()}
         # per-world model fields (only those listed in cfg.batched_fields have a world dimension)
         self.model_fields = {name: t(getattr(m, name)) for name in self.cfg.batched_fields}
 
@@ -265,10 +287,11 @@ class Simulation:
             )
             mjw.step(m, d)
             wp.launch(
-                contact_peak_kernel,
+                contact_sensor_kernel,
                 dim=(self.num_worlds, self.num_contact_bodies),
-                inputs=[d.cfrc_ext, d.xfrc_applied, self._contact_bodies],
-                outputs=[self._peak_force, self._last_force],
+                inputs=[d.cfrc_ext, d.xfrc_applied, self._contact_bodies, self._timer_slot,
+                        self.cfg.contact_force_threshold, self.cfg.physics_dt],
+                outputs=[self._peak_force, self._last_force, *self._timers.values()],
             )
 
     def _launch_refresh(self) -> None:
