@@ -26,7 +26,8 @@ import torch
 import warp as wp
 
 from faultloco.envs import contact_filter
-from faultloco.envs.actuator import MAX_DELAY, contact_sensor_kernel, pd_dc_motor_kernel
+from faultloco.envs.actuator import MAX_DELAY, pd_dc_motor_kernel
+from faultloco.envs.contact_sensor import contact_sensor_kernel
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
 wp.config.quiet = True
