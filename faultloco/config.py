@@ -8,6 +8,7 @@ typo is an error naming the key and the file instead of a silently ignored setti
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,22 @@ from faultloco.paths import CONFIGS_DIR
 
 class ConfigError(ValueError):
     """A config file or override is wrong; the message names the key and the file."""
+
+
+class ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``1e-6`` is a number, not the string PyYAML 1.1 makes of it."""
+
+
+ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"""),
+    list("-+0123456789"),
+)
+
+
+def parse_yaml(text) -> Any:
+    """A YAML document (a string or an open file) through ``ConfigLoader``."""
+    return yaml.load(text, Loader=ConfigLoader)
 
 
 def deep_merge(base: dict, top: dict) -> dict:
@@ -37,7 +54,7 @@ def load_yaml(path: str | Path) -> dict:
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     with open(path) as f:
-        data = yaml.safe_load(f) or {}
+        data = parse_yaml(f) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
     parents = data.pop("inherit", []) or []
@@ -86,7 +103,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, raw = text.split("=", 1)
     if not key:
         raise ConfigError(f"override {text!r} has an empty key")
-    return key.split("."), yaml.safe_load(raw) if raw != "" else ""
+    return key.split("."), parse_yaml(raw) if raw != "" else ""
 
 
 def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: str = "config",
@@ -103,8 +120,9 @@ def apply_overrides(cfg: dict, overrides: dict[str, Any] | list[str], source: st
     for path, value in items:
         node, ref = out, newer
         for depth, part in enumerate(path):
-            ref = ref.get(part) if isinstance(ref, dict) else None
-            if isinstance(node, dict) and part not in node and ref is not None:
+            known = isinstance(ref, dict) and part in ref  # a shipped key whose value is null counts too
+            ref = ref.get(part) if known else None
+            if isinstance(node, dict) and part not in node and known:
                 node[part] = copy.deepcopy(ref)  # a key added to the shipped config after the run was made
             if not isinstance(node, dict) or part not in node:
                 where = ".".join(path[:depth]) or "<top>"

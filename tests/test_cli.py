@@ -402,6 +402,20 @@ def test_apply_overrides_admits_keys_of_the_newer_config():
         apply_overrides(run_cfg, ["actor.hold=250"])  # without the newer config it is still unknown
     with pytest.raises(ConfigError, match="unknown key 'actor.nope'"):
         apply_overrides(run_cfg, ["actor.nope=1"], newer=shipped)
+    # a shipped key whose default is null (sim.tolerance) is a key all the same
+    out = apply_overrides({"sim": {"dt": 0.005}}, ["sim.tol=1e-6"], newer={"sim": {"dt": 0.005, "tol": None}})
+    assert out == {"sim": {"dt": 0.005, "tol": 1e-6}}
+
+
+def test_overrides_and_config_files_read_exponents_as_numbers(tmp_path):
+    """PyYAML reads ``1e-6`` (no dot) as a string; configs and overrides read it as the number a user means."""
+    from faultloco.config import load_yaml, parse_override
+
+    assert parse_override("sim.tolerance=1e-6") == (["sim", "tolerance"], 1e-6)
+    assert parse_override("a=-2.5E+3")[1] == -2500.0 and parse_override("a=12")[1] == 12
+    assert parse_override("a=e5")[1] == "e5" and parse_override("a=1.5")[1] == 1.5
+    (tmp_path / "c.yaml").write_text("weight: -2.5e-7\nname: 1e-6x\n")
+    assert load_yaml(tmp_path / "c.yaml") == {"weight": -2.5e-7, "name": "1e-6x"}
 
 
 def test_resume_overrides_a_key_the_run_predates(runs, tmp_path):
@@ -536,6 +550,40 @@ def test_probe_joint_acc_compares_the_two_time_bases(runs, tmp_path, monkeypatch
         assert result["sum_sq_joint_acc_over_physics_step"] > 0 and result["sum_sq_joint_acc_over_policy_step"] > 0
         assert result["ratio"] == pytest.approx(
             result["sum_sq_joint_acc_over_physics_step"] / result["sum_sq_joint_acc_over_policy_step"])
+
+
+def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp_path, monkeypatch):
+    """results/scripts/probe_solver.py: a share per iteration count that sums to 1, and an expected maximum over
+    many worlds that is at least the mean and grows with the number of worlds."""
+    probe = _load_script("probe_solver", monkeypatch)
+    out = tmp_path / "solver.json"
+    assert probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "6", "--skip", "1",
+                       "--worlds", "1000", "--out", str(out), "task.sim.solver_iterations=6"]) == 0
+    result = json.loads(out.read_text())
+    assert result["solver_iterations"] == 6 and len(result["niter_share"]) == 7
+    assert sum(result["niter_share"]) == pytest.approx(1.0)
+    predicted = result["expected_max_at_worlds"]
+    assert result["mean_niter"] - 1e-9 <= predicted["4"] <= predicted["1000"] <= 6
+    counts = torch.tensor([0, 2, 2])  # half the worlds take 1 iteration, half 2: the max of two is 1.75 on average
+    assert probe.expected_max(counts, 2) == pytest.approx(1.75)
+
+
+def test_play_and_probes_override_a_key_the_run_predates(runs, tmp_path, monkeypatch, capsys):
+    """A run saved before a task key existed (here sim.tolerance) is still evaluated with an override of it: the
+    key is taken from the run's shipped task config, every other value stays the run's."""
+    old = tmp_path / "old_run"
+    shutil.copytree(runs["mlp"], old)
+    task = yaml.safe_load((old / "resolved_task.yaml").read_text())
+    del task["sim"]["tolerance"]
+    (old / "resolved_task.yaml").write_text(yaml.safe_dump(task))
+    assert play_cli.main(["--run", str(old), "--num-envs", "4", "--steps", "3", "--device", "cpu", "--name", "t",
+                          "task.sim.tolerance=1e-6"]) == 0
+    probe = _load_script("probe_solver", monkeypatch)
+    assert probe.main(["--run", str(old), "--num-envs", "4", "--steps", "3", "--skip", "0",
+                       "task.sim.tolerance=1e-6"]) == 0
+    assert play_cli.main(["--run", str(old), "--num-envs", "4", "--steps", "3", "--device", "cpu",
+                          "task.sim.tolerances=1e-6"]) == 2
+    assert "unknown key 'sim.tolerances'" in capsys.readouterr().err
 
 
 def _same_tensors(a, b, where: str = "") -> list[str]:

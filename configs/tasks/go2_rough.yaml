@@ -10,6 +10,8 @@ sim:
   solver_iterations: 10
   ls_iterations: 20
   ccd_iterations: 35         # GJK/EPA iterations of the sphere-heightfield collisions
+  tolerance: null            # Newton solver tolerance; null: MuJoCo's 1e-8 (the captured loop waits for the slowest world)
+  ls_tolerance: null         # line-search tolerance; null: MuJoCo's 0.01
   cone: pyramidal
   integrator: implicitfast
   impratio: 1.0
@@ -17,6 +19,8 @@ sim:
   max_qvel: 100.0            # m/s | rad/s: a world above it is reset (a contact blow-up launches the robot before NaN)
   on_overflow: reset         # reset | raise: a world that dropped contacts/constraints is reset and counted
   max_contact_depth: 0.1     # m: deeper contacts are bogus (MuJoCo-Warp hfield collision) and dropped; null: off
+  contact_history: 3         # physics steps of contact-force history (IsaacLab's ContactSensor history_length)
+  contact_force_threshold: 1.0  # N: a body is in contact above it (contact flags, feet air/contact timers)
 
 terrain:
   kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)

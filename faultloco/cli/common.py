@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import yaml
 
-from faultloco.config import ConfigError, agent_names, apply_overrides, load_named, task_names
+from faultloco.config import ConfigError, agent_names, apply_overrides, load_named, parse_yaml, task_names
 
 RUN_FILES = ("run.json", "resolved_task.yaml", "resolved_agent.yaml")
 _CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -176,8 +176,8 @@ def load_run(path: str | Path) -> RunInfo:
         raise CLIError(f"{str(path)!r} is not a faultloco run directory (missing {', '.join(missing)})")
     try:
         meta = json.loads((path / "run.json").read_text())
-        task_cfg = yaml.safe_load((path / "resolved_task.yaml").read_text())
-        agent_cfg = yaml.safe_load((path / "resolved_agent.yaml").read_text())
+        task_cfg = parse_yaml((path / "resolved_task.yaml").read_text())
+        agent_cfg = parse_yaml((path / "resolved_agent.yaml").read_text())
     except (json.JSONDecodeError, yaml.YAMLError) as e:
         raise CLIError(f"{str(path)!r}: unreadable run files ({e})") from None
     if not isinstance(task_cfg, dict) or not isinstance(agent_cfg, dict):

@@ -110,8 +110,10 @@ def _strip_backend(argv: list[str]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
-def _eval_task_cfg(task_cfg: dict, args: argparse.Namespace, overrides: list[str]) -> dict:
-    """The run's task config for evaluation: fixed per-env patterns, the chosen onset, noise and seed."""
+def _eval_task_cfg(task_cfg: dict, args: argparse.Namespace, overrides: list[str], shipped: str | None = None
+                   ) -> dict:
+    """The run's task config for evaluation: fixed per-env patterns, the chosen onset, noise and seed. ``shipped``
+    (the run's task name) lets an override set a key that was added to that task after the run was made."""
     eval_ovr = [
         "faults.resample_on_reset=false",
         f"faults.onset.mode={args.onset}",
@@ -120,7 +122,7 @@ def _eval_task_cfg(task_cfg: dict, args: argparse.Namespace, overrides: list[str
     ]
     if args.onset == "random":
         eval_ovr.append("faults.onset.probability=1.0")
-    return resolve_task_cfg(copy.deepcopy(task_cfg), eval_ovr + overrides)
+    return resolve_task_cfg(copy.deepcopy(task_cfg), eval_ovr + overrides, shipped=shipped)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[list[dict], Path]:
@@ -150,7 +152,8 @@ def _prepare(args: argparse.Namespace) -> tuple[list[dict], Path]:
         run = load_run(path)
         ckpt_path = find_checkpoint(run.path, args.checkpoint if i == 0 else None)
         read_checkpoint(ckpt_path)
-        runs.append({"run": run, "ckpt_path": ckpt_path, "task_cfg": _eval_task_cfg(run.task_cfg, args, task_ovr)})
+        task_cfg = _eval_task_cfg(run.task_cfg, args, task_ovr, shipped=run.task)
+        runs.append({"run": run, "ckpt_path": ckpt_path, "task_cfg": task_cfg})
     labels = [r["run"].agent for r in runs]
     for r in runs:
         r["label"] = r["run"].agent if labels.count(r["run"].agent) == 1 else f"{r['run'].agent}:{r['run'].path.name}"

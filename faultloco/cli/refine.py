@@ -130,7 +130,7 @@ def refine(args: argparse.Namespace, argv: list[str] | None) -> int:
     ckpt_path = find_checkpoint(run.path, args.checkpoint)
     ckpt = read_checkpoint(ckpt_path)
     agent_cfg = _refined_agent_cfg(run.agent_cfg, args.mask_terms)
-    task_cfg = resolve_task_cfg(copy.deepcopy(run.task_cfg), [f"env.seed={args.seed}"] + task_ovr)
+    task_cfg = resolve_task_cfg(copy.deepcopy(run.task_cfg), [f"env.seed={args.seed}"] + task_ovr, shipped=run.task)
 
     # -- build, load, refine
     torch.manual_seed(args.seed)

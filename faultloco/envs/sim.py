@@ -64,6 +64,10 @@ class SimCfg:
     solver_iterations: int = 10
     ls_iterations: int = 20
     ccd_iterations: int = 35  # GJK/EPA iterations of convex and heightfield collisions (MuJoCo's default)
+    # Newton solver and line-search tolerances; null keeps MuJoCo's defaults (1e-8, 0.01). In a captured step the
+    # solver loop runs until every world has converged or hit solver_iterations, so the slowest world sets the cost.
+    tolerance: float | None = None
+    ls_tolerance: float | None = None
     cone: str = "pyramidal"
     integrator: str = "implicitfast"
     impratio: float = 1.0
@@ -107,6 +111,10 @@ class SimCfg:
         if not (isinstance(out.contact_history, int) and out.contact_history >= 1):
             raise ValueError(f"sim.contact_history must be a whole number of physics steps >= 1, "
                              f"got {out.contact_history!r}")
+        for key in ("tolerance", "ls_tolerance"):
+            value = getattr(out, key)
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise ValueError(f"sim.{key} must be positive or null, got {value!r}")
         if not (isinstance(out.contact_force_threshold, (int, float)) and out.contact_force_threshold >= 0):
             raise ValueError(f"sim.contact_force_threshold must be a force >= 0 (N), got {out.contact_force_threshold!r}")
         return out
@@ -192,6 +200,10 @@ class Simulation:
         mjm.opt.iterations = cfg.solver_iterations
         mjm.opt.ls_iterations = cfg.ls_iterations
         mjm.opt.ccd_iterations = cfg.ccd_iterations
+        if cfg.tolerance is not None:
+            mjm.opt.tolerance = cfg.tolerance
+        if cfg.ls_tolerance is not None:
+            mjm.opt.ls_tolerance = cfg.ls_tolerance
         # The actuator kernel clips torques itself (a locked-joint brake may exceed the motor's rating).
         mjm.actuator_ctrllimited[:] = 0
 

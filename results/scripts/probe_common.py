@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -18,10 +19,13 @@ from faultloco.cli.common import (
 from faultloco.runners import FaultLocoRunner
 
 
-def parse_probe_args(doc: str, argv: list[str] | None, num_envs: int, steps: int) -> argparse.Namespace:
-    """--run, --checkpoint, --num-envs, --steps, --skip, --device, --seed, --out and task.* overrides
-    (``args.task_overrides``); an agent override is an error."""
+def parse_probe_args(doc: str, argv: list[str] | None, num_envs: int, steps: int,
+                     add_args: Callable[[argparse.ArgumentParser], None] | None = None) -> argparse.Namespace:
+    """--run, --checkpoint, --num-envs, --steps, --skip, --device, --seed, --out, the probe's own (``add_args``)
+    and task.* overrides (``args.task_overrides``); an agent override is an error."""
     p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    if add_args is not None:
+        add_args(p)
     p.add_argument("--run", required=True)
     p.add_argument("--checkpoint", type=int)
     p.add_argument("--num-envs", type=int, default=num_envs)
@@ -43,7 +47,8 @@ def probe_task_cfg(args: argparse.Namespace) -> dict:
     """The run's task with fixed per-env patterns, faults from reset and the probe's seed (torch seeded too)."""
     torch.manual_seed(args.seed)
     return resolve_task_cfg(args.run_info.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
-                                                     f"env.seed={args.seed}"] + args.task_overrides)
+                                                     f"env.seed={args.seed}"] + args.task_overrides,
+                            shipped=args.run_info.task)
 
 
 def probe_policy(env, args: argparse.Namespace):
