@@ -35,6 +35,12 @@ step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 409
   --out "$OUT/env_graph.json" env.cuda_graph=true
 step env_graph_compiled 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph_compiled.json" env.cuda_graph=true env.compile_rewards=true  # fused reward terms
+# the Newton loop of a captured step waits for the slowest world: a lower cap (results/scripts/probe_solver.py,
+# docs/benchmarks.md "Fourteenth session") against env_graph's 10, bare physics and env step alike
+for it in 6 4; do
+  step "env_graph_iter$it" 120 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
+    --warmup 20 --out "$OUT/env_graph_iter$it.json" env.cuda_graph=true "sim.solver_iterations=$it"
+done
 step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_eager.json" env.cuda_graph=false
 for n in 4096 16384; do  # device time per phase of the eager step (what each phase costs once captured)

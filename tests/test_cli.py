@@ -564,6 +564,10 @@ def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp
     assert sum(result["niter_share"]) == pytest.approx(1.0)
     predicted = result["expected_max_at_worlds"]
     assert result["mean_niter"] - 1e-9 <= predicted["4"] <= predicted["1000"] <= 6
+    assert 0.0 <= result["gait"]["duty_factor"] <= 1.0 and result["gait"]["mean_last_air_time_s"] >= 0.0
+    assert probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "3", "--skip", "0",
+                       "--actions", "random", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["actions"] == "random"
     counts = torch.tensor([0, 2, 2])  # half the worlds take 1 iteration, half 2: the max of two is 1.75 on average
     assert probe.expected_max(counts, 2) == pytest.approx(1.75)
 

@@ -116,7 +116,8 @@ class SimCfg:
             if value is not None and not (isinstance(value, (int, float)) and value > 0):
                 raise ValueError(f"sim.{key} must be positive or null, got {value!r}")
         if not (isinstance(out.contact_force_threshold, (int, float)) and out.contact_force_threshold >= 0):
-            raise ValueError(f"sim.contact_force_threshold must be a force >= 0 (N), got {out.contact_force_threshold!r}")
+            raise ValueError(f"sim.contact_force_threshold must be a force >= 0 (N), "
+                             f"got {out.contact_force_threshold!r}")
         return out
 
 
