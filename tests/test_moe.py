@@ -222,7 +222,9 @@ def test_classifier_routing_equals_label_routing_where_right(obs: TensorDict) ->
         a_cls = actor(obs)
     right = pred_expert == obs["expert"]
     assert right.any() and (~right).any()  # untrained classifier: some right, some wrong
-    assert torch.equal(a_label[right], a_cls[right])
+    # the same expert gives the same action; the sparse dispatch batches each expert's samples, and BLAS may round
+    # a row differently in a batch of another size (1 ulp seen on an AMD EPYC), so equal up to float rounding
+    torch.testing.assert_close(a_label[right], a_cls[right], rtol=0, atol=1e-6)
     assert not torch.allclose(a_label[~right], a_cls[~right])
     # eval mode routes by the classifier (eval_routing default) and feeds the estimated velocity
     actor.routing = "label"
