@@ -107,8 +107,10 @@ class FaultLocoEnv(VecEnv):
         # Contact bodies watched by the contact-sensor kernel: base, hips, thighs, calves (the 13 of StepState), then
         # the feet, whose air and contact times it keeps at every physics step.
         self._contact_bodies = ix.body_contact_ids.tolist() + ix.foot_body_ids.tolist()
+        n_body = len(ix.body_contact_ids)
+        self._body_slots, self._foot_slots = slice(0, n_body), slice(n_body, len(self._contact_bodies))
         self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies,
-                              timed_bodies=range(13, 17))
+                              timed_bodies=range(n_body, len(self._contact_bodies)))
         # device-side index tensors, built once (indexing with numpy arrays would copy them every step)
         as_idx = lambda a: torch.as_tensor(a, dtype=torch.long, device=self.device)  # noqa: E731
         self._i_qpos, self._i_qvel = as_idx(ix.qpos_adr), as_idx(ix.qvel_adr)
@@ -414,9 +416,9 @@ class FaultLocoEnv(VecEnv):
         s.foot_pos_w = foot_pos
         s.foot_vel_w = self._point_velocity(self._i_foot_bodies, foot_pos)
         peak, threshold = sim.peak_contact_force, self.sim_cfg.contact_force_threshold
-        s.foot_contact = peak[:, 13:17] > threshold
-        s.foot_force_w = sim.contact_force[:, 13:17]
-        s.body_contact = peak[:, 0:13] > threshold
+        s.foot_contact = peak[:, self._foot_slots] > threshold
+        s.foot_force_w = sim.contact_force[:, self._foot_slots]
+        s.body_contact = peak[:, self._body_slots] > threshold
         if advance_timers:
             self.feet.update(s.foot_contact, foot_pos[..., 2])
         s.foot_air_time, s.foot_contact_time = self.feet.air_time, self.feet.contact_time
