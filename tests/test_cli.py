@@ -572,6 +572,19 @@ def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp
     assert probe.expected_max(counts, 2) == pytest.approx(1.75)
 
 
+def test_probe_armature_constants_compares_kept_against_recomputed_constants(tmp_path, monkeypatch):
+    """results/scripts/probe_armature_constants.py: a smaller armature raises the inverse weights, and at the
+    shortest horizon keeping the old constants moves the joints less than the armature change itself does."""
+    probe = _load_script("probe_armature_constants", monkeypatch)
+    out = tmp_path / "armature.json"
+    probe.main(["--scale", "0.8", "--horizons", "0.05", "0.2", "--seeds", "1", "--out", str(out)])
+    row = json.loads(out.read_text())["scales"]["0.8"]
+    assert row["dof_invweight0_change_max"] > 0.05
+    kept, moved = row["rms_rad_exact_vs_kept"]["0.05"], row["rms_rad_exact_vs_nominal"]["0.05"]
+    assert 0.0 < kept < moved
+    assert row["rms_rad_chaos_floor"]["0.2"] > 0.0
+
+
 def test_play_and_probes_override_a_key_the_run_predates(runs, tmp_path, monkeypatch, capsys):
     """A run saved before a task key existed (here sim.tolerance) is still evaluated with an override of it: the
     key is taken from the run's shipped task config, every other value stays the run's."""

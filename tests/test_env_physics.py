@@ -203,6 +203,9 @@ def test_contact_history_is_checked():
     assert SimCfg.from_dict({"decimation": 2}).contact_history == 3  # counts the whole policy step
     with pytest.raises(ValueError, match="contact_force_threshold"):
         SimCfg.from_dict({"contact_force_threshold": -1.0})
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="constants_refresh_interval"):
+            SimCfg.from_dict({"constants_refresh_interval": bad})
 
 
 def test_each_foot_draws_its_own_friction(rough_env):
@@ -214,3 +217,48 @@ def test_each_foot_draws_its_own_friction(rough_env):
     torch.testing.assert_close(friction, env.randomizer.values()["foot_friction"])
     assert bool(((friction >= 0.2) & (friction <= 1.25)).all())
     assert bool((friction.max(-1).values - friction.min(-1).values > 1e-3).all()), friction
+
+
+def _mujoco_inverse_weights(env, world: int):
+    """MuJoCo C's set_const for one world's randomized masses, inertias, COM and armature."""
+    import copy
+
+    import mujoco
+
+    mjm = copy.copy(env.sim.mjm)
+    for name in ("body_mass", "body_inertia", "body_ipos", "dof_armature"):
+        getattr(mjm, name)[:] = env.sim.model_fields[name][world].double().cpu().numpy()
+    mujoco.mj_setConst(mjm, mujoco.MjData(mjm))
+    return torch.from_numpy(mjm.dof_invweight0).float(), torch.from_numpy(mjm.body_invweight0).float()
+
+
+def _inverse_weights(env, world: int):
+    state = env.sim.get_state()
+    return state["const/dof_invweight0"][world], state["const/body_invweight0"][world]
+
+
+def test_constraint_inverse_weights_follow_each_worlds_masses_and_armature():
+    """MuJoCo scales each constraint's softness by inverse weights that set_const derives from the masses and the
+    armature. Every world gets its own (a shared row held world 0's), and after the resets' armature draws they
+    are recomputed every ``sim.constants_refresh_interval`` steps."""
+    env = make_env("go2_rough", 3, "cpu", **SMALL_ROUGH, **{"sim.constants_refresh_interval": 2})
+    assert len({float(m) for m in env.sim.model_fields["body_mass"][:, env._base]}) == 3  # masses differ
+    for world in range(3):
+        for ours, theirs in zip(_inverse_weights(env, world), _mujoco_inverse_weights(env, world)):
+            torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)
+    env.reset(env_ids=[1])  # world 1 draws a new armature
+    stale, fresh = _inverse_weights(env, 1)[0], _mujoco_inverse_weights(env, 1)[0]
+    assert (stale - fresh).abs().max() > 1e-3 * fresh.abs().max()
+    env.step(torch.zeros(3, 12))
+    torch.testing.assert_close(_inverse_weights(env, 1)[0], stale)  # not yet: every second step
+    env.step(torch.zeros(3, 12))
+    for world in range(3):
+        for ours, theirs in zip(_inverse_weights(env, world), _mujoco_inverse_weights(env, world)):
+            torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)
+    # a simulation state saved when these constants had one shared row: recomputed per world on load
+    state = env.sim.get_state()
+    expected = state["const/dof_invweight0"].clone()
+    for key in ("const/dof_invweight0", "const/body_invweight0"):
+        state[key] = state[key][:1].clone()
+    env.sim.set_state(state)
+    torch.testing.assert_close(_inverse_weights(env, 2)[0], expected[2])

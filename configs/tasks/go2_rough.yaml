@@ -21,6 +21,7 @@ sim:
   max_contact_depth: 0.1     # m: deeper contacts are bogus (MuJoCo-Warp hfield collision) and dropped; null: off
   contact_history: 3         # physics steps of contact-force history (IsaacLab's ContactSensor history_length)
   contact_force_threshold: 1.0  # N: a body is in contact above it (contact flags, feet air/contact timers)
+  constants_refresh_interval: 24  # policy steps between recomputes of set_const's inverse weights after the resets' armature draws; 0: startup only
 
 terrain:
   kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)

@@ -151,6 +151,10 @@ class FaultLocoEnv(VecEnv):
             compile_terms=bool(cfg.get("env", {}).get("compile_rewards", False)),
         )
         self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, self._nominal_parameters())
+        # set_const's constants follow the armature the resets draw, every so many steps (a refresh is about 400
+        # launches over all worlds, so not at every step); a world runs at most that long on its previous ones
+        self._constants_refresh_interval = (self.sim_cfg.constants_refresh_interval
+                                            if self.randomizer.redrawn_at_reset("joint_armature") else 0)
         self._pose_points = pose_scan_points().to(dev)
         self._scan_points = self.observations.height_scan_points() if self.observations.height_scan_dim else (
             torch.zeros(0, 2, device=dev)
@@ -250,6 +254,8 @@ class FaultLocoEnv(VecEnv):
             if self._use_env_graph and self._eager_steps >= 2:
                 self._capture_step()
         self.common_step_counter += 1
+        if self._constants_refresh_interval and self.common_step_counter % self._constants_refresh_interval == 0:
+            self.sim.refresh_inertia_constants()  # the resets since the last refresh drew new armatures
         # on_overflow: reset handles overflowed worlds inside the step; only "raise" needs this host sync
         if (not self._reset_overflow and self.overflow_check_interval > 0
                 and self.common_step_counter % self.overflow_check_interval == 0):
@@ -370,7 +376,6 @@ class FaultLocoEnv(VecEnv):
             f["body_mass"][:, self._i_massive] = v["body_mass"]
             f["body_inertia"][:, self._i_massive] = self._nominal_inertia * v["body_inertia_scale"].unsqueeze(-1)
             f["body_ipos"][:, self._base] = v["base_com"]
-            self.sim.set_constants()
         for name in ("frictionloss", "damping", "armature"):
             field = f[f"dof_{name}"]
             field[:, self._i_dofs] = torch.where(m, v[f"joint_{name}"], field[:, self._i_dofs])
@@ -462,6 +467,7 @@ class FaultLocoEnv(VecEnv):
         self.faults.reset(everyone)
         self.curriculum.reset_levels(everyone, self.faults.episode_expert, self.faults.pattern)
         self._reset_envs(everyone, None, first=True)
+        self.sim.set_constants()  # from every world's masses, COM and first armature draw
         self.sim.refresh()
         self._update_state(advance_timers=False)
         self._obs = self.observations.compute(self.state)

@@ -112,6 +112,10 @@ class DomainRandomizer:
         """Whether randomization term ``name`` is active (the master switch and its own)."""
         return self._on(name)
 
+    def redrawn_at_reset(self, name: str) -> bool:
+        """Whether term ``name`` is active and drawn again for every resetting env."""
+        return self._on(name) and self.cfg[name].get("mode") == "reset"
+
     def _on(self, name: str) -> bool:
         """Whether a term is active (master switch and its own)."""
         return bool(self.cfg["enabled"]) and bool(self.cfg[name]["enabled"])

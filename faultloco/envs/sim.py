@@ -88,6 +88,9 @@ class SimCfg:
     # A watched body is in contact above this net force (N), for its air and contact timers (IsaacLab's
     # ContactSensor force_threshold) and for the env's contact flags.
     contact_force_threshold: float = 1.0
+    # Policy steps between recomputes of MuJoCo's inertia-derived constants (set_const: the joint and body inverse
+    # weights that scale the constraints' softness) after the resets' armature draws; 0: at startup only.
+    constants_refresh_interval: int = 24
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -118,6 +121,10 @@ class SimCfg:
         if not (isinstance(out.contact_force_threshold, (int, float)) and out.contact_force_threshold >= 0):
             raise ValueError(f"sim.contact_force_threshold must be a force >= 0 (N), "
                              f"got {out.contact_force_threshold!r}")
+        interval = out.constants_refresh_interval
+        if not (isinstance(interval, int) and not isinstance(interval, bool) and interval >= 0):
+            raise ValueError(f"sim.constants_refresh_interval must be a whole number of policy steps >= 0, "
+                             f"got {interval!r}")
         return out
 
 
@@ -157,7 +164,7 @@ class Simulation:
         self.mjm = mjm
 
         with wp.ScopedDevice(self.wp_device):
-            batch = {name: num_worlds for name in cfg.batched_fields}
+            batch = {name: num_worlds for name in (*cfg.batched_fields, *self._PER_WORLD_CONSTANTS)}
             self.model = mjw.put_model(mjm, batch_sizes=batch)
             self.model.opt.iterations = cfg.solver_iterations
             self.model.opt.ls_iterations = cfg.ls_iterations
@@ -375,6 +382,13 @@ class Simulation:
         with wp.ScopedDevice(self.wp_device):
             mjw.set_const(self.model, self.data)
 
+    def refresh_inertia_constants(self) -> None:
+        """Recompute the constants that follow the armature (set_const's INERT0 group) for every world. About 300
+        launches, eager (allocating, so not captured): run it every so many steps, not at every one. The state is
+        as before: the next step recomputes everything it reads from qpos and qvel."""
+        with wp.ScopedDevice(self.wp_device):
+            mjw.set_const(self.model, self.data, groups=mjw.SetConstGroup.INERT0)
+
     # ------------------------------------------------------------------ state for exact resume
     # Everything a step reads that an earlier step wrote: the solver's warm start, the actuator's delay line and
     # gains, the per-world model fields (randomized at startup and at resets). Kinematics is recomputed.
@@ -382,9 +396,12 @@ class Simulation:
               "kp", "kd", "saturation", "effort_limit", "delay", "torque_history", "applied_torque",
               "dropped_contacts", "peak_contact_force", "contact_force")
 
-    # set_const's outputs, as they were: the resets randomize dof_armature without recomputing them (a set_const per
-    # step would cost more than it changes), so recomputing them at a resume would change the physics
+    # set_const's outputs, as they were: between refreshes they lag the resets' armature draws, so recomputing them
+    # at a resume would change the physics
     _CONSTANTS = ("body_subtreemass", "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0")
+    # the constants the constraint kernels read, one row per world: with one shared row, set_const writes world 0's
+    # (its masses and armature) for every world
+    _PER_WORLD_CONSTANTS = ("body_invweight0", "dof_invweight0")
 
     def _state_tensors(self) -> dict[str, torch.Tensor]:
         tensors = {name: getattr(self, name) for name in self._STATE}
@@ -403,11 +420,18 @@ class Simulation:
         if set(state) != set(own):
             raise ValueError(f"simulation state keys differ: missing {sorted(set(own) - set(state))}, "
                              f"unknown {sorted(set(state) - set(own))}")
+        shared = {f"const/{k}" for k in self._PER_WORLD_CONSTANTS}
+        stale = False
         for key, value in state.items():
+            if key in shared and value.shape[0] == 1 < own[key].shape[0]:
+                stale = True  # saved before these constants had a row per world: recomputed below
+                continue
             if own[key].shape != value.shape:
                 raise ValueError(f"simulation state {key!r} has shape {tuple(value.shape)}, "
                                  f"the simulation {tuple(own[key].shape)}")
             own[key].copy_(value.to(own[key].device))
+        if stale:
+            self.set_constants()
         self.refresh()
 
     # ------------------------------------------------------------------ resets and checks
