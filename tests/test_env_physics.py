@@ -262,3 +262,39 @@ def test_constraint_inverse_weights_follow_each_worlds_masses_and_armature():
         state[key] = state[key][:1].clone()
     env.sim.set_state(state)
     torch.testing.assert_close(_inverse_weights(env, 2)[0], expected[2])
+
+
+def test_the_first_torque_after_a_reset_fills_the_delay_line():
+    """IsaacLab resets the actuator's DelayBuffer with the env, and its first push fills every slot: a joint with a
+    two-step lag applies its first torque at once, not two physics steps of zero torque."""
+    import warp as wp
+
+    from faultloco.envs.actuator import MAX_DELAY, pd_dc_motor_kernel
+
+    def arr(values, dtype=float):
+        return wp.array(values, dtype=dtype, device="cpu")
+
+    history = wp.zeros((1, MAX_DELAY + 1, 1), dtype=float, device="cpu")
+    primed = wp.zeros((1, 1), dtype=int, device="cpu")
+    ctrl, applied = wp.zeros((1, 1), dtype=float, device="cpu"), wp.zeros((1, 1), dtype=float, device="cpu")
+    outs = []
+    for target in (0.1, 0.2, 0.3, 0.4):  # kp 20, q = qd = 0: torques 2, 4, 6, 8
+        wp.launch(pd_dc_motor_kernel, dim=(1, 1), device="cpu",
+                  inputs=[arr([[0.0]]), arr([[0.0]]), arr([0], int), arr([0], int), arr([0], int), arr([[target]]),
+                          arr([[20.0]]), arr([[0.0]]), arr([[23.7]]), arr([[23.7]]), arr([30.1]), arr([2], int),
+                          history, primed],
+                  outputs=[ctrl, applied])
+        outs.append(float(applied.numpy()[0, 0]))
+    assert outs == pytest.approx([2.0, 2.0, 2.0, 4.0]) and primed.numpy()[0, 0] == 1
+
+
+def test_a_reset_empties_only_the_reset_worlds_delay_lines(rough_env):
+    sim = rough_env.sim
+    rough_env.step(torch.zeros(rough_env.num_envs, 12))
+    assert bool((sim.torque_primed == 1).all())
+    mask = torch.zeros(rough_env.num_envs, dtype=torch.bool)
+    mask[1] = True
+    sim.reset_worlds(mask, sim.qpos.clone(), sim.qvel.clone())
+    assert sim.torque_primed[1].eq(0).all() and sim.torque_primed[~mask].eq(1).all()
+    rough_env.step(torch.zeros(rough_env.num_envs, 12))
+    assert bool((sim.torque_primed == 1).all())

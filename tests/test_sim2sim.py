@@ -81,8 +81,10 @@ def test_actuator_pd_dc_clip_fault_and_delay() -> None:
     out = m(target, q, np.ones(12))
     assert np.all(out[np.array(get_pattern("LF").mask)] == 0.0) and np.all(out[~np.array(get_pattern("LF").mask)] != 0)
     d = PDDCMotor(delay_steps=2)
-    outs = [d(np.full(12, x), q, qd)[0] for x in (0.1, 0.2, 0.3)]
-    assert np.allclose(outs, [0.0, 0.0, 2.0])  # two physics steps late
+    outs = [d(np.full(12, x), q, qd)[0] for x in (0.1, 0.2, 0.3, 0.4)]
+    assert np.allclose(outs, [2.0, 2.0, 2.0, 4.0])  # two physics steps late; the first torque fills the line
+    d.reset()
+    assert np.allclose(d(np.full(12, 0.3), q, qd), 6.0)
 
 
 def test_scan_grid_and_flat_height_scan() -> None:

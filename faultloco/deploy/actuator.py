@@ -30,7 +30,8 @@ class PDDCMotor:
         self.reset()
 
     def reset(self) -> None:
-        self._history: deque[np.ndarray] = deque([np.zeros(12)] * (self.delay_steps + 1), maxlen=self.delay_steps + 1)
+        """Empty the delay line: the next torque fills it (IsaacLab's CircularBuffer on its first push)."""
+        self._history: deque[np.ndarray] = deque(maxlen=self.delay_steps + 1)
 
     def set_failed(self, failed: np.ndarray) -> None:
         """Zero-torque fault: failed joints (bool [12]) get Kp = Kd = 0."""
@@ -49,5 +50,7 @@ class PDDCMotor:
         """Torque to apply this physics step (type-major)."""
         kp, kd = self.kp * self.healthy, self.kd * self.healthy
         tau = self.clip(kp * (target - q) - kd * qd, qd)
+        if not self._history:
+            self._history.extend([tau] * self.delay_steps)
         self._history.append(tau)
         return self._history[0]  # delay_steps old (the newest when delay_steps = 0)

@@ -30,6 +30,7 @@ def pd_dc_motor_kernel(
     velocity_limit: wp.array(dtype=float),
     delay: wp.array(dtype=int),
     torque_history: wp.array3d(dtype=float),
+    torque_primed: wp.array2d(dtype=int),
     ctrl: wp.array2d(dtype=float),
     applied_torque: wp.array2d(dtype=float),
 ):
@@ -52,10 +53,16 @@ def pd_dc_motor_kernel(
     else:
         tau = 0.0
 
-    # Delay line: shift by one physics step, then read the sample `delay` steps old.
-    for k in range(MAX_DELAY, 0, -1):
-        torque_history[world, k, j] = torque_history[world, k - 1, j]
-    torque_history[world, 0, j] = tau
+    # Delay line: shift by one physics step, then read the sample `delay` steps old. The first torque after a
+    # reset fills the whole line (IsaacLab's CircularBuffer on its first push), so a delayed joint is not limp.
+    if torque_primed[world, j] == 0:
+        for k in range(MAX_DELAY + 1):
+            torque_history[world, k, j] = tau
+        torque_primed[world, j] = 1
+    else:
+        for k in range(MAX_DELAY, 0, -1):
+            torque_history[world, k, j] = torque_history[world, k - 1, j]
+        torque_history[world, 0, j] = tau
     out = torque_history[world, wp.clamp(delay[world], 0, MAX_DELAY), j]
     ctrl[world, actuator_id[j]] = out
     applied_torque[world, j] = out

@@ -229,6 +229,7 @@ class Simulation:
         self._effort = wp.zeros((n, j), dtype=float)
         self._delay = wp.zeros(n, dtype=int)
         self._torque_history = wp.zeros((n, MAX_DELAY + 1, j), dtype=float)
+        self._torque_primed = wp.zeros((n, j), dtype=int)  # 0: the next torque fills the delay line (after a reset)
         self._applied = wp.zeros((n, j), dtype=float)
 
     def _make_contact_arrays(self, bodies: list[int], timed: list[int]) -> None:
@@ -277,6 +278,7 @@ class Simulation:
         self.effort_limit = t(self._effort)
         self.delay = t(self._delay)
         self.torque_history = t(self._torque_history)
+        self.torque_primed = t(self._torque_primed)
         self.applied_torque = t(self._applied)
         # contacts
         self.dropped_contacts = t(self._dropped_contacts)  # per world, since construction (contact filter)
@@ -302,7 +304,7 @@ class Simulation:
                 inputs=[
                     d.qpos, d.qvel, self._qpos_adr, self._dof_adr, self._actuator_id, self._target,
                     self._kp, self._kd, self._saturation, self._effort, self._velocity_limit, self._delay,
-                    self._torque_history,
+                    self._torque_history, self._torque_primed,
                 ],
                 outputs=[d.ctrl, self._applied],
             )
@@ -393,7 +395,7 @@ class Simulation:
     # Everything a step reads that an earlier step wrote: the solver's warm start, the actuator's delay line and
     # gains, the per-world model fields (randomized at startup and at resets). Kinematics is recomputed.
     _STATE = ("qpos", "qvel", "qacc_warmstart", "ctrl", "time", "xfrc_applied", "sensordata", "overflow", "target",
-              "kp", "kd", "saturation", "effort_limit", "delay", "torque_history", "applied_torque",
+              "kp", "kd", "saturation", "effort_limit", "delay", "torque_history", "torque_primed", "applied_torque",
               "dropped_contacts", "peak_contact_force", "contact_force")
 
     # set_const's outputs, as they were: between refreshes they lag the resets' armature draws, so recomputing them
@@ -417,6 +419,8 @@ class Simulation:
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore get_state() output in place (a captured graph keeps these buffers), then the kinematics."""
         own = self._state_tensors()
+        if "torque_primed" not in state:  # saved before the first-push fill: every line was full
+            state = {**state, "torque_primed": torch.ones_like(self.torque_primed)}
         if set(state) != set(own):
             raise ValueError(f"simulation state keys differ: missing {sorted(set(own) - set(state))}, "
                              f"unknown {sorted(set(state) - set(own))}")
@@ -443,6 +447,7 @@ class Simulation:
         self.qacc_warmstart.masked_fill_(m, 0.0)
         self.ctrl.masked_fill_(m, 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
+        self.torque_primed.masked_fill_(m, 0)
         self.applied_torque.masked_fill_(m, 0.0)
         # sensors are computed inside mjw.step: a reset world reads 0 (free fall) until its next physics step
         self.sensordata.masked_fill_(m, 0.0)
@@ -456,6 +461,7 @@ class Simulation:
             t.masked_fill_(m, 0.0)
         self.contact_force.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
+        self.torque_primed.masked_fill_(m, 0)
 
     def nonfinite_worlds(self) -> torch.Tensor:
         """Bool [N]: worlds whose state is NaN/inf (they must be reset, never left to poison the batch)."""
