@@ -35,7 +35,7 @@ def test_promote_and_demote():
     assert out.tolist() == [4, 2, 2, 0]  # promoted, demoted, demoted, floor at 0
 
 
-def test_demote_uses_command_and_episode_time():
+def test_demote_uses_command_and_episode_length():
     tc = make(n=3)
     tc.levels.copy_(torch.tensor([3, 3, 3]))
     distance = torch.tensor([1.0, 1.0, 1.0])
@@ -198,6 +198,22 @@ def test_env_integrates_the_commanded_path_in_tracking_mode(rough_env):
     finally:
         tc.cfg["mode"] = saved
         env.reset()
+
+
+def test_env_judges_an_early_fall_against_the_full_episode_length(rough_env, monkeypatch):
+    """legged_gym's and IsaacLab's rule: demote below 0.5 x |cmd| x the episode length (20 s), whenever the episode
+    ended, so a robot that falls after a few steps is demoted rather than spared by its short episode."""
+    env, seen = rough_env, []
+    update = env.curriculum.update
+
+    def recording_update(mask, distance, speed, episode_length_s, *args, **kwargs):
+        seen.append(episode_length_s)
+        return update(mask, distance, speed, episode_length_s, *args, **kwargs)
+
+    monkeypatch.setattr(env.curriculum, "update", recording_update)
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    env.reset(env_ids=[0])  # one step into its episode
+    assert seen and float(seen[-1]) == pytest.approx(env.max_episode_length * env.step_dt) == pytest.approx(20.0)
 
 
 def test_verdicts_change_nothing_and_judge_by_either_rule():

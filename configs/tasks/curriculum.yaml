@@ -14,7 +14,7 @@ curriculum:
   mode: game
   max_init_level: 5                # initial level uniform in [0, min(this, cap)]
   promote_fraction_of_tile: 0.5    # promote if walked > 0.5 x tile size (8 m tiles: 4 m)
-  demote_fraction_of_command: 0.5  # demote if walked < 0.5 x |cmd| x episode time
+  demote_fraction_of_command: 0.5  # demote if walked < 0.5 x |cmd| x episode length (20 s, also after an early fall)
   promote_fraction_of_path: 0.8    # tracking: promote if walked >= 0.8 x the commanded displacement ...
   min_path_for_promotion: 1.0      # ... of at least 1 m (m)
   demote_fraction_of_path: 0.5     # tracking: demote if walked < 0.5 x the commanded displacement

@@ -3,7 +3,9 @@
 Modes:
 - ``game`` (legged_gym / IsaacLab / mjlab rule, which the reference lacks): at reset, promote if the
   robot walked more than ``promote_fraction_of_tile`` of a tile from its spawn origin, demote if it
-  walked less than ``demote_fraction_of_command`` x |cmd| x episode time. Envs pushed above their cap
+  walked less than ``demote_fraction_of_command`` x |cmd| x the full episode length (as in those codes, so a
+  robot that falls early is demoted; before the fifteenth session the ending episode's own duration, which
+  spared it). Envs pushed above their cap
   are re-drawn uniformly in [0, cap] (``beyond_top: redraw``) or kept at the cap (``stay``).
 - ``tracking``: the game rule measured against the commanded path instead of a tile and |cmd| x time. Without a
   heading command a yaw-rate command curves the path, so a perfect tracker of go2_rough's commands ends its
@@ -152,7 +154,7 @@ class TerrainCurriculum:
         mask: torch.Tensor,
         distance: torch.Tensor,
         command_speed: torch.Tensor,
-        episode_time_s: float | torch.Tensor,
+        episode_length_s: float | torch.Tensor,
         expert: torch.Tensor,
         fault_class: torch.Tensor | None = None,
         time_out: torch.Tensor | None = None,
@@ -160,7 +162,8 @@ class TerrainCurriculum:
         """New levels for the masked (resetting) envs; returns ``levels``.
 
         distance [N]: m walked from the spawn origin (xy); command_speed [N]: |cmd| (m/s);
-        episode_time_s: episode duration (s, scalar or [N]); expert/fault_class [N]: of the next episode;
+        episode_length_s: the full episode length (s, scalar or [N]; the game rule's |cmd| x time);
+        expert/fault_class [N]: of the next episode;
         time_out [N] bool: the episode ended by time-out, not termination (needed by the tracking mode).
         """
         cap = self.caps(expert, fault_class)
@@ -168,7 +171,7 @@ class TerrainCurriculum:
         if mode == "random_capped":
             new = self._uniform_upto(cap)
         elif mode in ("game", "tracking"):
-            new = self._capped(self.levels + self.verdicts(distance, command_speed, episode_time_s, time_out), cap)
+            new = self._capped(self.levels + self.verdicts(distance, command_speed, episode_length_s, time_out), cap)
         else:
             new = torch.minimum(self.levels, cap)
         self.levels.copy_(torch.where(mask.to(self.device), new, self.levels))
@@ -178,7 +181,7 @@ class TerrainCurriculum:
         self,
         distance: torch.Tensor,
         command_speed: torch.Tensor,
-        episode_time_s: float | torch.Tensor,
+        episode_length_s: float | torch.Tensor,
         time_out: torch.Tensor | None = None,
         mode: str | None = None,
     ) -> torch.Tensor:
@@ -188,7 +191,7 @@ class TerrainCurriculum:
         mode = mode or self.cfg["mode"]
         if mode == "game":
             up = distance > self.promote_distance
-            required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_time_s
+            required = float(self.cfg["demote_fraction_of_command"]) * command_speed * episode_length_s
             down = distance < required
         elif mode == "tracking":  # against the commanded path (module docstring)
             if time_out is None:

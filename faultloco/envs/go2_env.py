@@ -486,9 +486,9 @@ class FaultLocoEnv(VecEnv):
             # terrain level from the distance walked in the ending episode, capped by the next episode's fault
             distance = torch.linalg.norm(self.state.base_pos_w[:, :2] - self.spawn_xy, dim=-1)
             speed = torch.linalg.norm(self.commands.command[:, :2], dim=-1)
-            episode_time = self.episode_length.float() * self.step_dt
             self.faults.reset(mask)
-            self.curriculum.update(mask, distance, speed, episode_time, self.faults.episode_expert, self.faults.pattern,
+            self.curriculum.update(mask, distance, speed, self.max_episode_length * self.step_dt,
+                                   self.faults.episode_expert, self.faults.pattern,
                                    time_out=torch.ones_like(mask) if time_out is None else time_out)
         log["Curriculum/terrain_level"] = self.curriculum.mean_level
         origin = self.terrain.tile_origins_t[self.curriculum.levels, self.curriculum.cols]
