@@ -78,6 +78,17 @@ def test_two_legs_track_height_uses_front_half_and_front_hips():
     s.hip_pos_w[0, :, 2] = torch.tensor([0.35, 0.40, 7.0, 7.0])  # rear hips ignored
     # err^2 = 0 + 0.05^2 = 0.0025 -> exp(-0.25)
     assert R.two_legs_track_height_exp(s).item() == pytest.approx(math.exp(-0.25))
+    fail_legs(s, 0, [2, 3])  # the rear pair (the reference's case): the same
+    assert R.two_legs_track_height_exp(s).item() == pytest.approx(math.exp(-0.25))
+
+
+def test_two_legs_track_height_uses_the_rear_hips_when_the_front_pair_is_down():
+    """The mirrored set's front pair: the failed front hips rest on the ground, the healthy rear hips carry."""
+    s = state()
+    fail_legs(s, 0, [0, 1])
+    s.pose_scan_h[0] = torch.tensor([0.1, 0.1, 9.0, 9.0] * 4)  # front half ignored
+    s.hip_pos_w[0, :, 2] = torch.tensor([0.0, 0.0, 0.35, 0.40])  # front hips ignored
+    assert R.two_legs_track_height_exp(s).item() == pytest.approx(math.exp(-0.25))
 
 
 def test_lin_vel_z_and_ang_vel_xy_l2():

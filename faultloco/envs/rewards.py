@@ -88,9 +88,14 @@ def track_height_exp(s: StepState, target: float = 0.30, scale: float = 0.01) ->
 
 @reward_term
 def two_legs_track_height_exp(s: StepState, target: float = 0.25, scale: float = 0.01) -> torch.Tensor:
-    """Note I: both front hips `target` above the front half of the pose scan (replaces base height, n=2)."""
-    _, front = pose_scan_halves(s.pose_scan_h)
-    err = (target + front[:, None] - s.hip_pos_w[:, :2, 2]).square().sum(-1)
+    """Note I: both front hips `target` above the front half of the pose scan (replaces base height, n=2). With
+    both front legs down (the front pair of the mirrored set) the rear hips carry the body: they and the rear
+    half are tracked instead."""
+    rear, front = pose_scan_halves(s.pose_scan_h)
+    front_pair_down = ~(s.leg_ok[:, 0] | s.leg_ok[:, 1])
+    ground = torch.where(front_pair_down, rear, front)
+    hips_z = torch.where(front_pair_down[:, None], s.hip_pos_w[:, 2:, 2], s.hip_pos_w[:, :2, 2])
+    err = (target + ground[:, None] - hips_z).square().sum(-1)
     return _exp_kernel(err, scale)
 
 
