@@ -17,5 +17,5 @@ faults:
     min_s: 1.0         # random onset time, uniform in [min_s, max_s] s of the episode
     max_s: 16.0
     probability: 0.5   # share of faulty episodes with a mid-episode onset (mode random)
-  resample_on_reset: true  # false: one pattern per env for the whole run (the reference)
+  resample_on_reset: true  # a fresh draw at every reset (the same shares; each env meets every fault); false: one pattern per env for the whole run (the reference, §2)
   num_experts: 4       # at least this many experts (max expert of the set + 1 if larger)

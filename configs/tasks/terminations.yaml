@@ -2,7 +2,7 @@
 # (episode_length >= max_episode_length - 1) is handled by the env.
 terminations:
   terms:
-    illegal_contact:         # base or any hip in contact (> 1 N peak over the decimation)
+    illegal_contact:         # base or any hip in contact (> sim.contact_force_threshold, peak over sim.contact_history physics steps)
       enabled: true
       params:
         min_legs_down: 2     # from this many legs down the base may touch ...
