@@ -298,3 +298,21 @@ def test_a_reset_empties_only_the_reset_worlds_delay_lines(rough_env):
     assert sim.torque_primed[1].eq(0).all() and sim.torque_primed[~mask].eq(1).all()
     rough_env.step(torch.zeros(rough_env.num_envs, 12))
     assert bool((sim.torque_primed == 1).all())
+
+
+def test_base_velocity_is_the_base_com_velocity(rough_env):
+    """IsaacLab's root_lin_vel_b (the reference's base velocity: observation, reward, estimator target) is the base
+    COM's velocity in the base frame. Checked against MuJoCo's own spatial velocity at the COM (cvel), with the
+    COM randomized per world."""
+    from faultloco.envs.math import quat_rotate_inverse
+
+    env = rough_env
+    g = torch.Generator().manual_seed(3)
+    for _ in range(3):
+        env.step(torch.randn(env.num_envs, 12, generator=g))
+    s, sim = env.state, env.sim
+    com_w = sim.xipos[:, env._base]
+    at_com = quat_rotate_inverse(s.base_quat_w, env._point_velocity([env._base], com_w[:, None])[:, 0])
+    torch.testing.assert_close(s.base_lin_vel_b, at_com, atol=1e-5, rtol=1e-4)
+    origin = quat_rotate_inverse(s.base_quat_w, sim.qvel[:, 0:3])
+    assert (s.base_lin_vel_b - origin).norm(dim=-1).max() > 1e-4  # the COM offset matters where the base turns

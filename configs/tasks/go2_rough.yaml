@@ -48,6 +48,7 @@ env:
   # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps. Checked on an
   # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).
   cuda_graph: true
+  base_velocity_point: com   # com: the base COM's velocity, IsaacLab's root_lin_vel_b (the reference); origin: the base frame's origin (runs before the fifteenth session)
   compile_rewards: false     # torch.compile the 25 reward terms into fused kernels (experimental; not yet measured on a GPU)
   seed: 42
 

@@ -64,6 +64,18 @@ class _History:
         return np.concatenate(self.frames)
 
 
+def base_lin_vel_b(model: mujoco.MjModel, data: mujoco.MjData, ix: RobotIndex, point: str = "com") -> np.ndarray:
+    """Base linear velocity in the base frame, at the base COM (IsaacLab's root_lin_vel_b, as the env's
+    ``env.base_velocity_point: com``) or at the base frame's origin (``origin``)."""
+    if point not in ("com", "origin"):
+        raise ValueError(f"base velocity point must be 'com' or 'origin', got {point!r}")
+    a, v = ix.free_qpos_adr, ix.free_qvel_adr
+    lin = quat_rotate_inv(data.qpos[a + 3 : a + 7], data.qvel[v : v + 3])  # free-joint linear vel is world frame
+    if point == "com":  # ... angular vel is the body frame's
+        lin = lin + np.cross(data.qvel[v + 3 : v + 6], model.body_ipos[ix.base_body_id])
+    return lin
+
+
 class ObservationBuilder:
     """Turns (MjData, command, last action) into the ``policy`` and ``estimator`` vectors of one robot.
 
@@ -73,9 +85,10 @@ class ObservationBuilder:
 
     def __init__(
         self, model: mujoco.MjModel, index: RobotIndex, height_scan: bool = False,
-        height_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+        height_fn: Callable[[np.ndarray], np.ndarray] | None = None, velocity_point: str = "com",
     ) -> None:
         self.model, self.ix = model, index
+        self.velocity_point = velocity_point
         self.height_scan = height_scan
         self.height_fn = height_fn or (lambda xy: np.zeros(len(xy)))
         self.default_joint_pos = DEFAULT_JOINT_POS_TYPE_MAJOR.numpy().astype(np.float64)
@@ -96,7 +109,7 @@ class ObservationBuilder:
         quat = data.qpos[a + 3 : a + 7]
         v = ix.free_qvel_adr
         t = {
-            "base_lin_vel": quat_rotate_inv(quat, data.qvel[v : v + 3]),  # free-joint linear vel is world frame
+            "base_lin_vel": base_lin_vel_b(self.model, data, ix, self.velocity_point),
             "base_ang_vel": data.qvel[v + 3 : v + 6].copy(),  # ... angular vel already the body frame
             "projected_gravity": quat_rotate_inv(quat, np.array([0.0, 0.0, -1.0])),
             "imu_lin_acc": data.sensordata[ix.imu_acc_adr : ix.imu_acc_adr + 3].copy(),

@@ -26,7 +26,7 @@ import numpy as np
 
 from faultloco.deploy.actuator import PDDCMotor
 from faultloco.deploy.metrics import FALL_HEIGHT, Recorder
-from faultloco.deploy.obs import FLAT_POLICY_DIM, ObservationBuilder, quat_rotate_inv
+from faultloco.deploy.obs import FLAT_POLICY_DIM, ObservationBuilder, base_lin_vel_b
 from faultloco.deploy.policy import OnnxPolicy
 from faultloco.deploy.schedule import CommandSchedule, FaultSchedule, load_script, parse_commands, parse_faults
 from faultloco.deploy.world import World, build_world
@@ -84,7 +84,9 @@ class Deployment:
             act.get("scale", 0.5))
         self.motor = PDDCMotor(kp, kd, delay_steps)
         rough = policy.proprio_dim > FLAT_POLICY_DIM
-        self.obs = ObservationBuilder(world.model, world.index, height_scan=rough, height_fn=world.height_at)
+        point = task_cfg.get("env", {}).get("base_velocity_point", "com")
+        self.obs = ObservationBuilder(world.model, world.index, height_scan=rough, height_fn=world.height_at,
+                                      velocity_point=point)
         # MLP baseline: its input ends with the one-hot of the (oracle) fault expert, as in training
         self.onehot_dim = policy.policy_dim - policy.proprio_dim
         if self.obs.policy_dim != policy.proprio_dim or self.onehot_dim < 0 or (
@@ -145,9 +147,8 @@ class Deployment:
             out = self.policy(np.concatenate([pol, onehot]))
         else:
             out = self.policy(pol, est, self._override(fault))
-        v = ix.free_qvel_adr
-        lin_vel = quat_rotate_inv(d.qpos[ix.free_qpos_adr + 3 : ix.free_qpos_adr + 7], d.qvel[v : v + 3])
-        ang_z = float(d.qvel[v + 5])
+        lin_vel = base_lin_vel_b(w.model, d, ix, self.obs.velocity_point)
+        ang_z = float(d.qvel[ix.free_qvel_adr + 5])
         target = self.process_actions(out.actions)
         fallen = False
         for _ in range(self.decimation):

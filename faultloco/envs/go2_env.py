@@ -39,7 +39,7 @@ from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
 
 ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph",
-            "compile_rewards"}
+            "compile_rewards", "base_velocity_point"}
 ROBOT_KEYS = {"kp", "kd"}
 ACTION_KEYS = {"clip", "ema_alpha", "scale"}
 TOP_KEYS = {
@@ -75,6 +75,10 @@ class FaultLocoEnv(VecEnv):
         self.overflow_check_interval = int(env_cfg.get("overflow_check_interval", 100))
         self.init_height = float(env_cfg.get("init_height", 0.35))
         self.spawn_xy_range = float(env_cfg.get("spawn_xy_range", 1.0))
+        point = env_cfg.get("base_velocity_point", "com")
+        if point not in ("com", "origin"):
+            raise ValueError(f"env.base_velocity_point must be 'com' or 'origin', got {point!r}")
+        self._velocity_at_com = point == "com"
         seed = int(env_cfg.get("seed", 42))
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
@@ -117,6 +121,7 @@ class FaultLocoEnv(VecEnv):
         self._i_foot_sites, self._i_foot_bodies = as_idx(ix.foot_site_ids), as_idx(ix.foot_body_ids)
         self._i_hips, self._i_thighs = as_idx(ix.hip_body_ids), as_idx(ix.thigh_body_ids)
         self._base = int(ix.base_body_id)
+        self._base_com_b = self.sim.model_fields["body_ipos"][:, self._base]  # a view: follows the randomized COM
         self.mjm = mjm
         self.terrain.to(self.device)
 
@@ -402,9 +407,12 @@ class FaultLocoEnv(VecEnv):
         s.base_pos_w = qpos[:, 0:3]
         s.base_quat_w = quat
         # base velocity and gravity into the base frame in one rotation
-        s.base_lin_vel_b, s.projected_gravity_b = quat_rotate_inverse(
+        lin_vel_b, s.projected_gravity_b = quat_rotate_inverse(
             quat[:, None], torch.stack((qvel[:, 0:3], self._gravity_w), dim=1)).unbind(1)
         s.base_ang_vel_b = qvel[:, 3:6]
+        if self._velocity_at_com:  # IsaacLab's root_lin_vel_b is the base COM's: the free joint's origin + w x com
+            lin_vel_b = lin_vel_b + torch.cross(s.base_ang_vel_b, self._base_com_b, dim=-1)
+        s.base_lin_vel_b = lin_vel_b
         s.imu_lin_acc_b = sim.sensordata[:, ix.imu_acc_adr : ix.imu_acc_adr + 3]
         s.joint_pos = qpos[:, self._i_qpos]
         joint_vel = qvel[:, self._i_qvel]
