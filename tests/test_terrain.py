@@ -188,3 +188,42 @@ def test_to_device_and_batch_shape(small):
     xy = torch.zeros(4, 3, 2)
     assert t.height_at(xy).shape == (4, 3)
     assert t.tile_origins_t.shape == (2, 3, 3)
+
+
+def _one_tile(sub_terrain: dict, d: float) -> Terrain:
+    """A single 8 m tile of one sub-terrain at difficulty d (IsaacLab's tile, reference.md §1)."""
+    return Terrain({"num_rows": 1, "num_cols": 1, "tile_size": 8.0, "border_width": 1.0, "seed": 3,
+                    "difficulty_range": [d, d], "sub_terrains": {"only": {"proportion": 1.0, **sub_terrain}}})
+
+
+def _heights(t: Terrain, local_xy: list[tuple[float, float]]) -> np.ndarray:
+    xy = torch.tensor(t.tile_origins[0, 0, :2]) + torch.tensor(local_xy, dtype=torch.float64)
+    return t.height_at(xy.float()).numpy()
+
+
+def test_stairs_have_isaaclabs_step_count_and_platform():
+    """MeshPyramidStairs: (8 - 2 x 1 - 3) // (2 x 0.3) + 1 = 6 steps; the platform, 2.4 m wide, is at 7 steps."""
+    for inverted, sign in ((False, 1.0), (True, -1.0)):
+        t = _one_tile({"type": "pyramid_stairs", "step_height_range": [0.05, 0.05], "inverted": inverted}, 0.0)
+        assert t.tile_params[0][0]["num_steps"] == 6
+        # border (1 m) at 0, step k (0.3 m wide from 1 m in) at (k + 1) h, the platform (|x| < 1.2 m) at 7 h
+        h = _heights(t, [(3.5, 0.0), (2.85, 0.0), (1.35, 0.0), (1.15, 0.0), (0.0, 0.0)])
+        np.testing.assert_allclose(h, sign * 0.05 * np.array([0, 1, 6, 7, 7]), atol=1e-5)
+
+
+def test_slopes_have_isaaclabs_bilinear_pyramid():
+    """HfPyramidSloped: h = H (1 - |x|/3.7)(1 - |y|/3.7) inside the 0.25 m border (3 pixels), H = slope x 3.75 m,
+    clipped at the platform corner (1 m from the centre lines), in steps of 0.005 m."""
+    t = _one_tile({"type": "pyramid_slope", "slope_range": [0.4, 0.4]}, 0.0)
+    big_h = int(0.4 * (75 * 0.1) / 2 / 0.005) * 0.005  # IsaacLab's expression: 75 inner pixels of 0.1 m
+    expected = [big_h * (1 - 2.0 / 3.7), big_h * (1 - 2.0 / 3.7) ** 2, big_h * (1 - 1.0 / 3.7) ** 2, 0.0]
+    h = _heights(t, [(2.0, 0.0), (2.0, 2.0), (0.0, 0.0), (3.9, 0.0)])
+    np.testing.assert_allclose(h, expected, atol=0.003)  # rounding to 0.005 m
+    assert t.tile_params[0][0]["height"] == pytest.approx(0.80, abs=0.005)
+
+
+def test_box_grid_platform_is_at_the_top_of_the_cells():
+    """MeshRandomGrid: the 2 m platform (and the spawn origin) is at +grid_height, the cells in [-h, h]."""
+    t = _one_tile({"type": "random_grid", "grid_height_range": [0.08, 0.08]}, 0.0)
+    assert _heights(t, [(0.0, 0.0), (0.9, -0.9)]).tolist() == pytest.approx([0.08, 0.08], abs=1e-6)
+    assert t.tile_origins[0, 0, 2] == pytest.approx(0.08, abs=1e-6)

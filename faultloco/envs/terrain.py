@@ -11,14 +11,19 @@ Layout
 Sub-terrain types (defaults = reference.md §1, the seed paper's rough terrain)
     ``flat``            zero height.
     ``random_grid``     square cells of ``grid_width``; each cell top ~ U(-h, h), h from ``grid_height_range``;
-                        a flat ``platform_width`` square in the middle; leftover margin flat.
+                        a ``platform_width`` square in the middle at +h (IsaacLab's MeshRandomGrid: the robot
+                        spawns on the top and steps down); leftover margin flat at 0.
     ``random_uniform``  every vertex ~ uniform choice of {lo, lo+step, ..., hi} (``noise_range``,
                         ``noise_step``), flat ``border_width`` rim. As in IsaacLab's HfRandomUniform, the noise
                         does **not** depend on difficulty.
-    ``pyramid_slope``   square pyramid, rise/run from ``slope_range``, flat ``platform_width`` top, flat
-                        ``border_width`` rim; ``inverted`` makes it a pit.
-    ``pyramid_stairs``  concentric square steps of ``step_width``, rise from ``step_height_range``,
-                        ``platform_width`` top, ``border_width`` rim; ``inverted`` goes down instead of up.
+    ``pyramid_slope``   IsaacLab's HfPyramidSloped: h = H xx yy inside a flat ``border_width`` rim, xx and yy
+                        falling linearly from 1 on the centre lines to 0 at the rim, H = slope x half the inner
+                        width (slope from ``slope_range``), clipped at the height of the ``platform_width``
+                        platform's corner, in steps of ``vertical_scale``; ``inverted`` makes it a pit.
+    ``pyramid_stairs``  IsaacLab's MeshPyramidStairs: (tile - 2 border - platform) // (2 step_width) + 1
+                        concentric square steps of ``step_width``, rise from ``step_height_range``, then the
+                        platform (at most ``platform_width`` wide) one step higher; flat ``border_width`` rim;
+                        ``inverted`` goes down instead of up.
 
 Why one heightfield
     A heightfield is one geom, hence one collision pair per robot collider. Building stairs and grids from
@@ -65,7 +70,8 @@ SUB_TERRAIN_TYPES: dict[str, dict[str, Any]] = {
     "flat": {},
     "random_grid": {"grid_width": 0.45, "grid_height_range": (0.02, 0.10), "platform_width": 2.0},
     "random_uniform": {"noise_range": (0.02, 0.06), "noise_step": 0.02, "border_width": 0.25},
-    "pyramid_slope": {"slope_range": (0.2, 0.4), "platform_width": 2.0, "border_width": 0.25, "inverted": False},
+    "pyramid_slope": {"slope_range": (0.2, 0.4), "platform_width": 2.0, "border_width": 0.25, "inverted": False,
+                      "vertical_scale": 0.005},
     "pyramid_stairs": {
         "step_height_range": (0.02, 0.10),
         "step_width": 0.30,
@@ -216,7 +222,8 @@ def _gen_random_grid(lx, ly, d, p, tile, rng):
     inside = (bx >= 0) & (bx < nb) & (by >= 0) & (by < nb)
     h = np.where(inside, tops[np.clip(by, 0, nb - 1), np.clip(bx, 0, nb - 1)], 0.0)
     half_pf = 0.5 * p["platform_width"]
-    h[(np.abs(lx) <= half_pf + _EPS) & (np.abs(ly) <= half_pf + _EPS)] = 0.0
+    # IsaacLab's platform (and spawn origin) is at the top of the cells' range: the robot steps down from it
+    h[(np.abs(lx) <= half_pf + _EPS) & (np.abs(ly) <= half_pf + _EPS)] = gh
     return h, {"grid_height": gh}
 
 
@@ -231,21 +238,35 @@ def _gen_random_uniform(lx, ly, d, p, tile, rng):
 
 
 def _gen_pyramid_slope(lx, ly, d, p, tile, rng):
-    slope = _lerp(p["slope_range"], d)
-    half = 0.5 * tile - p["border_width"]  # half-width of the sloped square
-    run = max(half - 0.5 * p["platform_width"], 0.0)  # horizontal run from rim to platform edge
-    inward = half - np.maximum(np.abs(lx), np.abs(ly))  # Chebyshev distance inward from the rim
-    h = slope * np.clip(inward, 0.0, run)
-    if p["inverted"]:
-        h = -h
-    return h, {"slope": slope, "height": slope * run * (-1 if p["inverted"] else 1)}
+    """IsaacLab's HfPyramidSloped on its pixel grid (our vertices): inside the border, h = H * xx * yy with xx,
+    yy falling linearly from 1 on the centre lines to 0 at the border, H = slope x half the inner width, clipped
+    at the height of the platform's corner and rounded to ``vertical_scale``. So the slope is ``slope`` only on
+    the centre lines and gentler towards the corners."""
+    slope = _lerp(p["slope_range"], d) * (-1.0 if p["inverted"] else 1.0)
+    hs, vs = tile / (lx.shape[1] - 1), p["vertical_scale"]
+    border_px = int(p["border_width"] / hs) + 1  # IsaacLab's height_field_to_mesh border
+    inner_px = lx.shape[1] - 2 * border_px
+    h_max = int(slope * inner_px * hs / 2 / vs)  # in vertical_scale units, truncated as IsaacLab does
+    centre = inner_px // 2
+    j = np.rint((lx + 0.5 * tile) / hs).astype(np.int64) - border_px  # inner pixel index along x
+    i = np.rint((ly + 0.5 * tile) / hs).astype(np.int64) - border_px
+    inside = (j >= 0) & (j < inner_px) & (i >= 0) & (i < inner_px)
+    ramp = lambda k: (centre - np.abs(centre - k)) / centre  # noqa: E731
+    raw = h_max * ramp(j) * ramp(i)
+    corner = inner_px // 2 - int(p["platform_width"] / hs / 2)
+    z_pf = h_max * ramp(np.array(corner)) ** 2
+    raw = np.clip(raw, min(0.0, z_pf), max(0.0, z_pf))
+    h = np.where(inside, np.rint(raw) * vs, 0.0)
+    return h, {"slope": abs(slope), "height": float(np.rint(z_pf) * vs)}
 
 
 def _gen_pyramid_stairs(lx, ly, d, p, tile, rng):
     step_h = _lerp(p["step_height_range"], d)
     width = p["step_width"]
     half = 0.5 * tile - p["border_width"]  # half-width of the outermost step
-    n_steps = max(int(math.floor((half - 0.5 * p["platform_width"]) / width + _EPS)), 0)
+    # IsaacLab's MeshPyramidStairs count (so the platform is at most platform_width wide: 2.4 m of 3.0 here)
+    n_steps = max(int((tile - 2 * p["border_width"] - p["platform_width"]) // (2 * width)) + 1, 0)
+    n_steps = min(n_steps, int(math.floor(half / width + _EPS)))  # the platform cannot be narrower than nothing
     inward = half - np.maximum(np.abs(lx), np.abs(ly))
     # ring k (1..n_steps) covers inward in [(k-1)w, kw); the platform (inward >= n*w) is level n_steps+1
     level = np.clip(np.floor(inward / width + _EPS) + 1, 0, n_steps + 1)
