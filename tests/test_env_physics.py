@@ -316,3 +316,29 @@ def test_base_velocity_is_the_base_com_velocity(rough_env):
     torch.testing.assert_close(s.base_lin_vel_b, at_com, atol=1e-5, rtol=1e-4)
     origin = quat_rotate_inverse(s.base_quat_w, sim.qvel[:, 0:3])
     assert (s.base_lin_vel_b - origin).norm(dim=-1).max() > 1e-4  # the COM offset matters where the base turns
+
+
+def test_every_robot_collider_takes_its_own_friction_on_the_ground():
+    """The reference multiplies each body's drawn friction by the ground's 1.0, so a contact has the robot's value.
+    MuJoCo takes the higher-priority geom's friction (and the larger one at equal priority), so every Go2 collider
+    outranks the terrain: a knee or the base on the ground gets its drawn 0.3, not the ground's 1.0."""
+    import mujoco
+    import numpy as np
+
+    from faultloco.envs import robot as go2
+    from faultloco.envs.terrain import Terrain, TerrainCfg
+
+    spec = go2.load_go2_spec()
+    Terrain(TerrainCfg.from_dict({"kind": "plane"})).add_to_spec(spec)
+    m = spec.compile()
+    ix = go2.RobotIndex.from_model(m)
+    m.geom_friction[ix.collision_geom_ids, 0] = 0.3
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.qpos[2], d.qpos[7:] = 0.12, np.tile([0.0, 1.4, -2.7], 4)  # belly down: base, thighs, knees and feet touch
+    for _ in range(100):
+        mujoco.mj_step(m, d)
+    robot = set(int(g) for g in ix.collision_geom_ids)
+    touching = [c for c in d.contact[: d.ncon] if {int(c.geom1), int(c.geom2)} & robot]
+    assert len({int(c.geom1) if int(c.geom1) in robot else int(c.geom2) for c in touching}) > len(ix.foot_geom_ids)
+    assert all(c.dim == 3 and abs(c.friction[0] - 0.3) < 1e-9 for c in touching)

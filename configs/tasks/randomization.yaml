@@ -9,7 +9,7 @@ randomization:
     mode: startup
     range: [0.2, 1.25]
     per: foot                   # foot: each foot its own value (IsaacLab draws a material bucket per collision
-                                # shape; the other geoms are frictionless, condim 1); env: one value for all
+                                # shape), one more for the robot's other colliders; env: one value for all
   base_mass:                    # kg added to the base (applied before link_mass scaling)
     enabled: true
     mode: startup

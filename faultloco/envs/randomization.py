@@ -9,8 +9,8 @@ yields the nominal value. ``preset("eval")`` turns everything off.
 Frictions are absolute coefficients (sliding). ``per: env`` draws one value per env for all robot
 geoms (``body_friction`` = every ``foot_friction``); ``per: foot`` draws the four feet separately and
 one value for the other robot geoms. In MuJoCo the contact takes the friction of the geom with the
-higher ``priority`` (the Go2 feet have priority 1 over the floor's 0) and the max otherwise; this is
-not the reference's ``multiply`` with a ground friction of 1.0, but equals it for the feet.
+higher ``priority`` and the max otherwise; every Go2 collider has priority 1 over the floor's 0, so a
+contact takes the robot geom's value, which equals the reference's ``multiply`` with a ground friction of 1.0.
 
 The external wrench is in the base frame (IsaacLab's default), constant over the episode: rotate it to
 world before writing ``xfrc_applied``. Pushes add ``delta_vel`` [lin x,y,z, ang x,y,z] to the root

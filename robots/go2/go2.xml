@@ -35,13 +35,16 @@
         <geom group="2" contype="0" conaffinity="0" material="grey"/>
       </default>
       <default class="collision">
-        <!-- condim 1 (frictionless normal contact) is enough for trunk / knee / shank hits -->
-        <geom group="3" type="sphere" contype="1" conaffinity="0" condim="1" priority="0"
-              friction="0.6 0.005 0.0001" rgba="0.8 0.3 0.3 0.4"/>
+        <!-- priority 1 wins over the terrain (priority 0), so a contact takes the robot geom's friction, as
+             the reference's multiply-combine with a ground of 1.0 does (reference.md §1, §6: every body draws
+             U(0.2, 1.25)); 1.0 is the reference's nominal material. With equal priorities MuJoCo would take the
+             larger friction and condim, so a dragging knee would always get at least the ground's 1.0. -->
+        <geom group="3" type="sphere" contype="1" conaffinity="0" condim="3" priority="1"
+              friction="1.0 0.005 0.0001" rgba="0.8 0.3 0.3 0.4"/>
         <default class="foot">
-          <!-- priority 1 wins over the terrain (priority 0): foot-ground contacts use these parameters.
+          <!-- foot-ground contacts use these parameters (priority 1, as every robot geom).
                solref 0.02 1 = 4 physics steps of 5 ms; solimp default-stiff (see README). -->
-          <geom size="0.0175" condim="3" priority="1" friction="0.8 0.02 0.01"
+          <geom size="0.0175" condim="3" priority="1" friction="1.0 0.02 0.01"
                 solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" rgba="0.2 0.8 0.2 0.6"/>
         </default>
       </default>
