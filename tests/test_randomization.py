@@ -67,7 +67,7 @@ def test_off_switches_give_nominal_values():
         assert torch.all(values["ext_force_b"] == 0) and torch.all(values["ext_torque_b"] == 0)
     a = torch.randn(N, 12)
     assert torch.equal(r.action_noise(a), a)
-    due, delta = r.push_due(torch.full((N,), 10**6), 0.02)
+    due, delta = r.push_due(10.0**6)
     assert not due.any() and torch.all(delta == 0)
     # the master switch does the same
     v = make({"enabled": False}).values()
@@ -98,28 +98,42 @@ def test_startup_terms_stay_and_reset_terms_redraw():
 def test_push_timer_fires_at_the_right_steps():
     n, dt = 500, 0.02
     r = make(n=n)
-    r.sample_reset(torch.ones(n, dtype=torch.bool))
-    first = r.next_push_s.clone()
+    first = r.push_time_left_s.clone()
     assert torch.all((first >= 10) & (first <= 15))
     fired = torch.full((n,), -1, dtype=torch.long)
     count = torch.zeros(n, dtype=torch.long)
     for t in range(1, 1001):
-        due, delta = r.push_due(torch.full((n,), t), dt)
+        due, delta = r.push_due(dt)
         assert torch.all(delta[~due] == 0)
         assert torch.all(delta[due].abs() <= 0.5) and (delta[due] != 0).all()
         fired = torch.where(due & (fired < 0), t, fired)
         count += due.long()
-    times = torch.arange(1, 1001).float() * dt
-    expect = (times[None] >= first[:, None]).long().argmax(dim=1) + 1  # first step with t * dt >= push time
-    assert torch.equal(fired, expect)
-    assert torch.all((count >= 1) & (count <= 2))  # 20 s episode, 10-15 s interval
+    # the first step whose accumulated time reaches the push time (float32 countdown, as the env's)
+    left = first[:, None] - torch.arange(1, 1001, dtype=torch.float32)[None] * dt
+    expect = (left < 1e-3).long().argmax(dim=1) + 1
+    assert (fired - expect).abs().max() <= 1
+    assert torch.all((count >= 1) & (count <= 2))  # 20 s, 10-15 s interval
 
 
-def test_push_timer_restarts_on_reset():
+def test_push_timer_runs_across_resets():
+    """IsaacLab's interval events count down whatever the episodes do: a reset does not restart the timer, so a
+    push can come early in an episode."""
     r = make(n=2)
-    r.next_push_s.fill_(0.0)
-    r.sample_reset(torch.tensor([True, False]))
-    assert r.next_push_s[0] >= 10 and r.next_push_s[1] == 0
+    r.push_time_left_s.copy_(torch.tensor([0.01, 3.0]))
+    r.sample_reset(torch.tensor([True, True]))
+    assert r.push_time_left_s.tolist() == pytest.approx([0.01, 3.0])
+    due, _ = r.push_due(0.02)
+    assert due.tolist() == [True, False] and 10 <= r.push_time_left_s[0] <= 15
+    assert r.push_time_left_s[1] == pytest.approx(2.98)
+
+
+def test_an_older_state_reads_its_push_time_as_time_left():
+    a = make(n=4)
+    state = a.get_state()
+    state["next_push_s"] = state.pop("push_time_left_s") + 1.0
+    b = make(n=4, seed=9)
+    b.set_state(state)
+    torch.testing.assert_close(b.push_time_left_s, a.push_time_left_s + 1.0)
 
 
 def test_action_noise_bias_per_episode():
@@ -142,7 +156,7 @@ def test_determinism_and_state_round_trip():
     c.set_state(a.get_state())
     vc = c.values()
     assert all(torch.equal(va[k], vc[k]) for k in va)
-    assert torch.equal(c.next_push_s, a.next_push_s) and torch.equal(c.action_bias, a.action_bias)
+    assert torch.equal(c.push_time_left_s, a.push_time_left_s) and torch.equal(c.action_bias, a.action_bias)
 
 
 def test_bad_config_and_nominal():

@@ -51,7 +51,7 @@ randomization:
     mode: reset
     force: [-5.0, 5.0]          # N
     torque: [-5.0, 5.0]         # N m
-  push:                         # per-env timer: every U(interval_s) s add U(range) to the root velocity
+  push:                         # per-env timer, running across episodes (IsaacLab interval event): every U(interval_s) s add U(range) to the root velocity
     enabled: true
     interval_s: [10.0, 15.0]
     lin_vel: [-0.5, 0.5]        # m/s, x y z (world)

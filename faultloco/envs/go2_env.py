@@ -530,7 +530,7 @@ class FaultLocoEnv(VecEnv):
     def _apply_pushes(self) -> None:
         """Add the due pushes' world-frame velocity change to the root. MuJoCo's free joint keeps its linear
         velocity in the world frame but its angular velocity in the body frame, so the angular part is rotated."""
-        due, delta = self.randomizer.push_due(self.episode_length, self.step_dt)
+        due, delta = self.randomizer.push_due(self.step_dt)
         delta = torch.where(due.unsqueeze(-1), delta, torch.zeros_like(delta))
         ang_b = quat_rotate_inverse(self.sim.qpos[:, 3:7], delta[:, 3:6])
         self.sim.qvel[:, 0:6] += torch.cat((delta[:, 0:3], ang_b), dim=1)

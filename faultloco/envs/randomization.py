@@ -94,9 +94,13 @@ class DomainRandomizer:
         self.nominal = self._nominal(nominal or {})
         self.draws = self._identity_draws()
         self.action_bias = torch.zeros(num_envs, NUM_JOINTS, device=self.device)
-        self.next_push_s = torch.full((num_envs,), float("inf"), device=self.device)
+        # seconds to each env's next push: IsaacLab's interval events count down across episodes (a reset does
+        # not restart them), from U(interval_s) at startup and after every push
+        self.push_time_left_s = torch.full((num_envs,), float("inf"), device=self.device)
         everyone = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self._draw_terms(everyone, "startup")
+        if self._on("push"):
+            self.push_time_left_s.copy_(self._uniform((num_envs,), self.cfg["push"]["interval_s"]))
         self.sample_reset(everyone)
 
     # ---------------------------------------------------------------- setup
@@ -195,7 +199,7 @@ class DomainRandomizer:
 
     # ---------------------------------------------------------------- public
     def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Redraw reset-mode terms, action bias and push timer of masked envs; returns ``values()``."""
+        """Redraw reset-mode terms and the action bias of masked envs (not the push timer); returns ``values()``."""
         mask = mask.to(self.device)
         self._draw_terms(mask, "reset")
         if self._on("action_noise"):
@@ -203,9 +207,6 @@ class DomainRandomizer:
                 self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
             )
             self.action_bias.copy_(torch.where(mask[:, None], bias, self.action_bias))
-        if self._on("push"):
-            first = self._uniform((self.num_envs,), self.cfg["push"]["interval_s"])
-            self.next_push_s.copy_(torch.where(mask, first, self.next_push_s))
         return self.values()
 
     def values(self) -> dict[str, torch.Tensor]:
@@ -232,21 +233,21 @@ class DomainRandomizer:
                 out[key] = (nom[key] * d[scale]).clamp(min=0.0)
         return out
 
-    def push_due(self, episode_length: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """(due [N] bool, delta_vel [N,6]) for this step; due envs get their next push in U(interval) s.
+    def push_due(self, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """(due [N] bool, delta_vel [N,6]) for this step of ``dt`` s; due envs get their next push in U(interval) s.
 
-        A push fires at the first step with episode_length * dt >= the env's push time; push times
-        count from the episode start (sample_reset) and then from the previous push.
+        As IsaacLab's interval events: every env's timer counts down by ``dt`` per step, whatever its episode
+        does, and a push fires when it runs out.
         """
         zeros = torch.zeros(self.num_envs, 6, device=self.device)
         if not self._on("push"):
             return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device), zeros
         p = self.cfg["push"]
-        t = episode_length.to(self.device).float() * dt
-        due = t >= self.next_push_s
+        self.push_time_left_s.sub_(dt)
+        due = self.push_time_left_s < 1e-6
         n = self.num_envs
         delta = torch.cat([self._uniform((n, 3), p["lin_vel"]), self._uniform((n, 3), p["ang_vel"])], dim=1)
-        self.next_push_s.copy_(torch.where(due, t + self._uniform((self.num_envs,), p["interval_s"]), self.next_push_s))
+        self.push_time_left_s.copy_(torch.where(due, self._uniform((n,), p["interval_s"]), self.push_time_left_s))
         return due, torch.where(due[:, None], delta, zeros)
 
     def action_noise(self, actions: torch.Tensor) -> torch.Tensor:
@@ -261,7 +262,7 @@ class DomainRandomizer:
         """Raw draws, action bias and push times, for exact resume."""
         state = {f"draw/{k}": v.clone() for k, v in self.draws.items()}
         state["action_bias"] = self.action_bias.clone()
-        state["next_push_s"] = self.next_push_s.clone()
+        state["push_time_left_s"] = self.push_time_left_s.clone()
         return state
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
@@ -270,7 +271,9 @@ class DomainRandomizer:
             value = value.to(self.device).clone()
             if key.startswith("draw/") and key[5:] in self.draws:
                 self.draws[key[5:]].copy_(value)  # in place: a captured CUDA graph holds these buffers
-            elif key in ("action_bias", "next_push_s"):
+            elif key in ("action_bias", "push_time_left_s"):
                 getattr(self, key).copy_(value)
+            elif key == "next_push_s":  # saved before the timers ran across episodes: read as time left
+                self.push_time_left_s.copy_(value)
             else:
                 raise ValueError(f"unknown randomizer state key {key!r}")
