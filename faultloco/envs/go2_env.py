@@ -156,7 +156,7 @@ class FaultLocoEnv(VecEnv):
             compile_terms=bool(cfg.get("env", {}).get("compile_rewards", False)),
         )
         self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, self._nominal_parameters())
-        # set_const's constants follow the armature the resets draw, every so many steps (a refresh is about 400
+        # set_const's constants follow the armature the resets draw, every so many steps (a refresh is about 300
         # launches over all worlds, so not at every step); a world runs at most that long on its previous ones
         self._constants_refresh_interval = (self.sim_cfg.constants_refresh_interval
                                             if self.randomizer.redrawn_at_reset("joint_armature") else 0)
