@@ -92,8 +92,11 @@ def test_bodies_sites_sensors(model):
         assert model.geom_bodyid[geom] == foot_body
         assert model.geom_size[geom, 0] == pytest.approx(0.0175)
         assert model.geom_priority[geom] == 1 and model.geom_condim[geom] == 3
-        assert np.allclose(model.geom_friction[geom], [0.8, 0.02, 0.01])
+        assert np.allclose(model.geom_friction[geom], [1.0, 0.02, 0.01])
     assert len(idx.collision_geom_ids) == 23
+    # every collider outranks the terrain (priority 0), so contacts take its own (drawn) friction
+    colliders = idx.collision_geom_ids
+    assert np.all(model.geom_priority[colliders] == 1) and np.all(model.geom_condim[colliders] == 3)
     assert np.all(model.geom_conaffinity[idx.collision_geom_ids] == 0)  # no self-collision
     assert np.allclose(model.site_pos[idx.imu_site_id], [-0.02557, 0, 0.04232])
     assert model.sensor("imu_acc").type == mujoco.mjtSensor.mjSENS_ACCELEROMETER
