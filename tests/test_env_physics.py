@@ -342,3 +342,12 @@ def test_every_robot_collider_takes_its_own_friction_on_the_ground():
     touching = [c for c in d.contact[: d.ncon] if {int(c.geom1), int(c.geom2)} & robot]
     assert len({int(c.geom1) if int(c.geom1) in robot else int(c.geom2) for c in touching}) > len(ix.foot_geom_ids)
     assert all(c.dim == 3 and abs(c.friction[0] - 0.3) < 1e-9 for c in touching)
+
+
+def test_robots_spawn_at_their_tile_centre(rough_env):
+    """The reference resets the base to its terrain origin (the tile centre) with a random yaw and no xy offset."""
+    env = rough_env
+    env.reset()
+    origin = env.terrain.tile_origins_t[env.curriculum.levels, env.curriculum.cols][:, :2]
+    torch.testing.assert_close(env.sim.qpos[:, :2], origin)
+    torch.testing.assert_close(env.spawn_xy, origin)

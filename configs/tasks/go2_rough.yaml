@@ -43,7 +43,7 @@ terrain:
 env:
   episode_length_s: 20.0
   init_height: 0.35          # base spawn height above the terrain (m); the robot settles to ~0.30
-  spawn_xy_range: 1.0        # uniform offset from the tile centre (m)
+  spawn_xy_range: 0.0        # uniform offset from the tile centre (m); 0: at the centre, as the reference (legged_gym: 1.0, the runs before the fifteenth session)
   overflow_check_interval: 100
   # CUDA: capture the torch work around the physics graph (two more graphs) after two eager steps. Checked on an
   # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).

@@ -74,7 +74,7 @@ class FaultLocoEnv(VecEnv):
         self.max_episode_length = int(round(env_cfg.get("episode_length_s", 20.0) / self.step_dt))
         self.overflow_check_interval = int(env_cfg.get("overflow_check_interval", 100))
         self.init_height = float(env_cfg.get("init_height", 0.35))
-        self.spawn_xy_range = float(env_cfg.get("spawn_xy_range", 1.0))
+        self.spawn_xy_range = float(env_cfg.get("spawn_xy_range", 0.0))
         point = env_cfg.get("base_velocity_point", "com")
         if point not in ("com", "origin"):
             raise ValueError(f"env.base_velocity_point must be 'com' or 'origin', got {point!r}")
