@@ -250,3 +250,33 @@ def test_aux_loss_scale_leaves_the_policy_step_alone() -> None:
         assert torch.allclose(p, large_params[name], rtol=0, atol=1e-7), name
     # the aux nets did see the scale
     assert not torch.allclose(next(small.actor.classifier.parameters()), next(large.actor.classifier.parameters()))
+
+
+def test_aux_networks_keep_their_own_learning_rate_when_asked() -> None:
+    """algorithm.aux_learning_rate: the estimator and classifier train in an Adam group of their own at a fixed rate
+    (the authors' own optimizer, reference.md §7.3), while the policy's rate follows its KL; the split survives a
+    checkpoint, and a checkpoint of the other layout is refused by name."""
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"]["aux_learning_rate"] = 1e-3
+    alg, _ = build_and_update(cfg, do_update=False)
+    policy_group, aux_group = alg.optimizer.param_groups
+    aux_params = {id(p) for m in (alg.actor.estimator, alg.actor.classifier) for p in m.parameters()}
+    assert {id(p) for p in aux_group["params"]} == aux_params
+    assert not aux_params & {id(p) for p in policy_group["params"]}
+    alg._adapt_learning_rate(torch.tensor(0.05))  # a large policy KL: the policy's rate drops, not theirs
+    assert alg.learning_rate == pytest.approx(1e-3 / 1.5, rel=1e-6)
+    assert float(aux_group["lr"]) == pytest.approx(1e-3)
+    before = [p.clone() for p in alg.actor.estimator.parameters()]
+    loss = alg.update()
+    assert math.isfinite(loss["vel_est"])
+    assert any(not torch.equal(a, b) for a, b in zip(before, alg.actor.estimator.parameters()))
+    saved = alg.save()
+    fresh, _ = build_and_update(cfg, do_update=False)
+    fresh.load(saved, None, strict=True)
+    assert fresh.optimizer.param_groups[0]["lr"] is not fresh.optimizer.param_groups[1]["lr"]
+    assert float(fresh.optimizer.param_groups[1]["lr"]) == pytest.approx(1e-3)
+    shared, _ = build_and_update(small_train_cfg("moe"), do_update=False)
+    with pytest.raises(ValueError, match="aux_learning_rate"):
+        shared.load(saved, None, strict=True)
+    with pytest.raises(ValueError, match="aux_learning_rate must be positive"):
+        build_and_update({**cfg, "algorithm": {**cfg["algorithm"], "aux_learning_rate": 0.0}}, do_update=False)

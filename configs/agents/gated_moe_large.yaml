@@ -26,6 +26,7 @@ algorithm:
   # the authors' moe_rsl_rl gating defaults (reference.md §7.1): load balance +1e-4, gate entropy -1e-4 x H
   aux_loss_coefs: {vel_est: 1.0, load_balance: 1.0e-4, gate_entropy: -1.0e-4}
   aux_batch_fraction: 1.0    # share of each mini-batch the aux losses see (< 1: faster update; docs/benchmarks.md)
+  aux_learning_rate: 1.0e-3  # the estimator and classifier in an Adam group of their own at this fixed rate (the authors trained them apart at 1e-3); null: the policy's KL-adapted rate (the runs before the fifteenth session)
   log_aux_metrics: true
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)

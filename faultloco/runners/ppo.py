@@ -55,6 +55,7 @@ class FaultPPO(PPO):
         cuda_graph_update: bool = False,
         matmul_precision: str | None = None,
         aux_batch_fraction: float = 1.0,
+        aux_learning_rate: float | None = None,
         **ppo_kwargs,
     ) -> None:
         """Args:
@@ -73,6 +74,9 @@ class FaultPPO(PPO):
             detached), so for them this only trades gradient noise for update time; the authors trained theirs
             on batches of 512 (reference.md §7.3). The gated MoE's gate losses also see only that share.
             1.0: every sample, as before. Recurrent actors (padded batches) always use the whole batch.
+        aux_learning_rate: a fixed learning rate for the actor's estimator and classifier, in an Adam group of
+            their own (the authors trained them with their own Adam at 1e-3, reference.md §7.3). None: they share
+            the policy's group, whose KL-adaptive rate (1e-5 to 1e-2) follows the policy's KL, not theirs.
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         if not 0.0 < float(aux_batch_fraction) <= 1.0:
@@ -82,6 +86,9 @@ class FaultPPO(PPO):
                 raise ValueError(
                     f"algorithm.matmul_precision must be one of {MATMUL_PRECISIONS}, got {matmul_precision!r}")
             torch.set_float32_matmul_precision(matmul_precision)
+        if aux_learning_rate is not None and not float(aux_learning_rate) > 0:
+            raise ValueError(f"algorithm.aux_learning_rate must be positive or null, got {aux_learning_rate!r}")
+        self.aux_learning_rate = None if aux_learning_rate is None else float(aux_learning_rate)
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.cuda_graph_update = bool(cuda_graph_update)
         if self.cuda_graph_update:
@@ -274,11 +281,20 @@ class FaultPPO(PPO):
         if kind not in (torch.optim.Adam, torch.optim.AdamW):
             if capturable:
                 raise ValueError("cuda_graph_update needs optimizer 'adam' or 'adamw'")
+            if self.aux_learning_rate is not None:
+                raise ValueError("algorithm.aux_learning_rate needs optimizer 'adam' or 'adamw'")
             return
         params = [p for g in old.param_groups for p in g["params"]]
         lr = torch.tensor(self.__dict__["_lr_init"], dtype=torch.float32, device=self.device)
+        groups = [{"params": params, "lr": lr}]
+        aux = [p for group in self._gradient_clip_groups(self.actor)[1:] for p in group]
+        if self.aux_learning_rate is not None and aux:
+            taken = {id(p) for p in aux}
+            aux_lr = torch.tensor(self.aux_learning_rate, dtype=torch.float32, device=self.device)
+            groups = [{"params": [p for p in params if id(p) not in taken], "lr": lr}, {"params": aux, "lr": aux_lr}]
+            self.__dict__["_aux_lr"] = aux_lr
         kwargs = {k: old.defaults[k] for k in ("betas", "eps", "weight_decay", "amsgrad") if k in old.defaults}
-        self.optimizer = kind(params, lr=lr, fused=True, capturable=capturable, **kwargs)
+        self.optimizer = kind(groups, lr=lr, fused=True, capturable=capturable, **kwargs)
         self.__dict__["_lr"] = lr
 
     def _bind_learning_rate(self) -> None:
@@ -291,10 +307,21 @@ class FaultPPO(PPO):
             lr.copy_(torch.as_tensor(loaded, dtype=lr.dtype))
         for group in self.optimizer.param_groups:
             group["lr"] = lr
+        aux_lr = self.__dict__.get("_aux_lr")
+        if aux_lr is not None:  # the aux group's rate is this config's, fixed
+            self.optimizer.param_groups[1]["lr"] = aux_lr
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
         # the saved param groups carry the saving run's fused/capturable flags; keep this instance's
         flags = {k: v for k, v in self.optimizer.param_groups[0].items() if k in ("fused", "capturable", "foreach")}
+        saved = (loaded_dict.get("optimizer_state_dict") or {}).get("param_groups")
+        wants_optimizer = load_cfg is None or load_cfg.get("optimizer")
+        if wants_optimizer and saved is not None and len(saved) != len(self.optimizer.param_groups):
+            raise ValueError(
+                f"the checkpoint's optimizer has {len(saved)} parameter group(s), this algorithm "
+                f"{len(self.optimizer.param_groups)}: algorithm.aux_learning_rate gives the estimator and "
+                f"classifier a group of their own, so resume with the run's own setting "
+                f"(now {self.aux_learning_rate!r})")
         out = super().load(loaded_dict, load_cfg, strict)
         for group in self.optimizer.param_groups:
             group.update(flags)
