@@ -106,7 +106,7 @@ def filled_ppo(
     Returns ``(alg, act_times_s)``: ``alg.update()`` is ready to run (repeatedly: it only rewinds the storage),
     and ``act_times_s`` holds the wall time of each rollout ``alg.act`` step.
     """
-    from faultloco.runners.runner import fill_model_cfg_from_env
+    from faultloco.runners.runner import fill_algorithm_cfg_from_env, fill_model_cfg_from_env
 
     torch.manual_seed(seed)
     gen = torch.Generator(device=device).manual_seed(seed)
@@ -114,6 +114,7 @@ def filled_ppo(
     cfg = copy.deepcopy(agent_cfg)
     cfg["actor"] = fill_model_cfg_from_env(cfg["actor"], env)
     cfg["critic"] = fill_model_cfg_from_env(cfg["critic"], env)
+    cfg["algorithm"] = fill_algorithm_cfg_from_env(cfg["algorithm"], env)
     cfg["num_steps_per_env"] = num_steps
     cfg["multi_gpu"] = None
     obs = synthetic_obs(num_envs, policy_dim, estimator_dim, critic_dim, num_experts, num_fault_classes, device, gen)

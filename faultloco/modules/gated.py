@@ -82,6 +82,12 @@ class GatedMoEActor(MoEActor):
     def schedule_probs(self) -> dict[str, float]:
         return {"estimator_velocity": super().schedule_probs()["estimator_velocity"]}
 
+    def pcgrad_shared_parameters(self) -> list[nn.Parameter]:
+        """Every policy parameter (FaultPPO's ``use_pcgrad``): each sample's gate mixes all experts and the std
+        is shared, so every fault condition's loss reaches them all. Not the estimator's or classifier's."""
+        aux = {id(p) for m in (self.estimator, self.classifier) if m is not None for p in m.parameters()}
+        return [p for p in self.parameters() if id(p) not in aux]
+
     def gate_probs_from_latent(self, z: torch.Tensor) -> torch.Tensor:
         """Softmax gate ``[B, K]`` (before top-k)."""
         return torch.softmax(self.gate(z), dim=-1)

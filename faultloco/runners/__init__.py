@@ -7,6 +7,7 @@ from .runner import (
     FaultLogger,
     PolicyOnlyCheckpointError,
     check_state_dict_compatible,
+    fill_algorithm_cfg_from_env,
     fill_model_cfg_from_env,
     policy_only_checkpoint,
 )
@@ -19,6 +20,7 @@ __all__ = [
     "check_state_dict_compatible",
     "count_if_nodes",
     "export_policy_onnx",
+    "fill_algorithm_cfg_from_env",
     "fill_model_cfg_from_env",
     "model_report",
     "onnx_latency",

@@ -37,6 +37,8 @@ from tensordict import TensorDict
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 
+from .pcgrad import conflict_share, project_conflicting
+
 __all__ = ["FaultPPO", "MATMUL_PRECISIONS"]
 
 MATMUL_PRECISIONS = ("highest", "high", "medium")
@@ -56,6 +58,9 @@ class FaultPPO(PPO):
         matmul_precision: str | None = None,
         aux_batch_fraction: float = 1.0,
         aux_learning_rate: float | None = None,
+        use_pcgrad: bool = False,
+        pcgrad_num_tasks: int | str = "auto",
+        pcgrad_task_group: str = "expert",
         **ppo_kwargs,
     ) -> None:
         """Args:
@@ -77,6 +82,11 @@ class FaultPPO(PPO):
         aux_learning_rate: a fixed learning rate for the actor's estimator and classifier, in an Adam group of
             their own (the authors trained them with their own Adam at 1e-3, reference.md §7.3). None: they share
             the policy's group, whose KL-adaptive rate (1e-5 to 1e-2) follows the policy's KL, not theirs.
+        use_pcgrad: PCGrad on the PPO loss, one task per fault condition (:mod:`faultloco.runners.pcgrad`; the
+            released MoE's ``use_pcgrad: true``). Costs one extra backward pass per task and mini-batch.
+        pcgrad_num_tasks: the number of tasks (the env's experts); ``"auto"``: the actor's ``num_experts``
+            (FaultLocoRunner fills it from the env).
+        pcgrad_task_group: the observation key holding each sample's task index (the env's ``expert``).
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         if not 0.0 < float(aux_batch_fraction) <= 1.0:
@@ -100,6 +110,9 @@ class FaultPPO(PPO):
         self.aux_batch_fraction = float(aux_batch_fraction)
         self.has_aux = callable(getattr(actor, "aux_losses", None))
         self._clip_groups = self._gradient_clip_groups(actor)
+        self.use_pcgrad = bool(use_pcgrad)
+        if self.use_pcgrad:
+            self._setup_pcgrad(pcgrad_num_tasks, pcgrad_task_group)
         names = list(getattr(actor, "aux_loss_names", []))
         unknown = [k for k, v in self.aux_loss_coefs.items() if k not in names and v != 0.0]
         if unknown:
@@ -125,6 +138,68 @@ class FaultPPO(PPO):
         aux = [group for group in aux if group]
         taken = {id(p) for group in aux for p in group}
         return [[p for p in actor.parameters() if id(p) not in taken], *aux]
+
+    def _setup_pcgrad(self, num_tasks: int | str, task_group: str) -> None:
+        """Tasks and the shared parameters PCGrad projects, one group per network (actor, critic)."""
+        reasons = [name for name, on in (("symmetry augmentation", self.symmetry), ("RND", self.rnd),
+                                         ("recurrent models", self.actor.is_recurrent or self.critic.is_recurrent))
+                   if on]  # fmt: skip
+        if reasons:
+            raise ValueError(f"algorithm.use_pcgrad is not supported with: {', '.join(reasons)}")
+        if num_tasks in ("auto", None):
+            num_tasks = getattr(self.actor, "num_experts", None)
+            if num_tasks is None:
+                raise ValueError(
+                    "algorithm.pcgrad_num_tasks is 'auto' but the actor has no num_experts; set it to the env's "
+                    "number of experts or build through FaultLocoRunner, which fills it")
+        if int(num_tasks) < 2:
+            raise ValueError(f"algorithm.use_pcgrad needs at least 2 tasks, got pcgrad_num_tasks={num_tasks!r}")
+        self.pcgrad_num_tasks, self.pcgrad_task_group = int(num_tasks), task_group
+        policy = self._clip_groups[0]
+        self._pcgrad_groups: list[tuple[str, list[nn.Parameter]]] = []
+        for name, model, fallback in (("actor", self.actor, policy), ("critic", self.critic, None)):
+            shared_fn = getattr(model, "pcgrad_shared_parameters", None)
+            params = list(shared_fn()) if callable(shared_fn) else list(fallback or model.parameters())
+            params = [p for p in params if p.requires_grad]
+            if params:
+                self._pcgrad_groups.append((name, params))
+
+    def _pcgrad_task_losses(self, batch: RolloutStorage.Batch, per_sample: torch.Tensor) -> list[torch.Tensor]:
+        """The PPO loss split by task: ``sum_k L_k`` is the mini-batch mean of ``per_sample``."""
+        tasks = batch.observations[self.pcgrad_task_group].reshape(-1).long()
+        if tasks.shape[0] != per_sample.shape[0]:
+            raise ValueError(f"observation '{self.pcgrad_task_group}' has {tasks.shape[0]} entries for "
+                             f"{per_sample.shape[0]} samples: it must hold one task index per sample")
+        n = per_sample.shape[0]
+        return [torch.where(tasks == k, per_sample, torch.zeros_like(per_sample)).sum() / n
+                for k in range(self.pcgrad_num_tasks)]
+
+    def _pcgrad_projected_grads(self, task_losses: list[torch.Tensor]) -> tuple[list, dict[str, torch.Tensor]]:
+        """Per group, the sum of the projected per-task gradients (flat), and each group's conflict share."""
+        merged, metrics = [], {}
+        stacked = torch.stack(task_losses)
+        basis = torch.eye(len(task_losses), dtype=stacked.dtype, device=stacked.device)
+        for name, params in self._pcgrad_groups:
+            # all tasks' gradients in one vmapped backward pass (one row of the identity per task)
+            grads = torch.autograd.grad(stacked, params, grad_outputs=basis, retain_graph=True, allow_unused=True,
+                                        is_grads_batched=True)
+            per_task = torch.cat([(torch.zeros(len(task_losses), p.numel(), dtype=p.dtype, device=p.device)
+                                   if g is None else g.reshape(len(task_losses), -1))
+                                  for p, g in zip(params, grads)], dim=1).float()
+            merged.append(project_conflicting(per_task).sum(dim=0))
+            metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(per_task)
+        return merged, metrics
+
+    def _write_pcgrad_grads(self, merged: list[torch.Tensor]) -> None:
+        for (_, params), flat in zip(self._pcgrad_groups, merged):
+            offset = 0
+            for p in params:
+                grad = flat[offset:offset + p.numel()].view_as(p)
+                if p.grad is None:
+                    p.grad = grad.to(p.dtype).clone()
+                else:
+                    p.grad.copy_(grad)
+                offset += p.numel()
 
     # ------------------------------------------------------------------------------------------------------
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -175,18 +250,25 @@ class FaultPPO(PPO):
             advantages = torch.squeeze(batch.advantages)
             surrogate = -advantages * ratio
             surrogate_clipped = -advantages * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
-            surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+            surrogate_per_sample = torch.max(surrogate, surrogate_clipped)
+            surrogate_loss = surrogate_per_sample.mean()
 
             if self.use_clipped_value_loss:
                 value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
                 value_losses = (values - batch.returns).pow(2)
                 value_losses_clipped = (value_clipped - batch.returns).pow(2)
-                value_loss = torch.max(value_losses, value_losses_clipped).mean()
+                value_per_sample = torch.max(value_losses, value_losses_clipped)
             else:
-                value_loss = (batch.returns - values).pow(2).mean()
+                value_per_sample = (batch.returns - values).pow(2)
+            value_loss = value_per_sample.mean()
 
             entropy_mean = entropy.mean()
             loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+            task_losses = None
+            if self.use_pcgrad:
+                per_sample = (surrogate_per_sample.reshape(-1) + self.value_loss_coef * value_per_sample.reshape(-1)
+                              - self.entropy_coef * entropy.reshape(-1))
+                task_losses = self._pcgrad_task_losses(batch, per_sample)
 
             # auxiliary losses of the actor (velocity estimator, fault classifier, gate losses)
             aux_losses: dict[str, torch.Tensor] = {}
@@ -208,7 +290,12 @@ class FaultPPO(PPO):
                     loss = loss + self.symmetry.mirror_loss_coeff * symmetry_loss
 
         self.optimizer.zero_grad()
+        pcgrad_metrics: dict[str, torch.Tensor] = {}
+        if task_losses is not None:  # the per-task gradients first: the backward below frees the graph
+            merged, pcgrad_metrics = self._pcgrad_projected_grads(task_losses)
         loss.backward()
+        if task_losses is not None:
+            self._write_pcgrad_grads(merged)
         if self.rnd:
             self.rnd.optimizer.zero_grad()
             rnd_loss.backward()
@@ -227,6 +314,7 @@ class FaultPPO(PPO):
         if symmetry_loss is not None:
             out["symmetry"] = symmetry_loss
         out.update(aux_losses)
+        out.update(pcgrad_metrics)
         return {k: v.detach() for k, v in out.items()}
 
     # ------------------------------------------------------------------------------------------------------

@@ -15,7 +15,8 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
-__all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_model_cfg_from_env",
+__all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_algorithm_cfg_from_env",
+           "fill_model_cfg_from_env",
            "masked_term_columns", "policy_only_checkpoint", "PolicyOnlyCheckpointError"]
 
 ENV_FILLED_KEYS = ("num_experts", "num_fault_classes")
@@ -53,6 +54,17 @@ def fill_model_cfg_from_env(model_cfg: dict, env: VecEnv) -> dict:
         if isinstance(aux, dict) and aux.get("masked_terms"):
             group = cfg.get("estimator_group", "estimator")
             aux["masked_columns"] = masked_term_columns(env, group, aux["masked_terms"], f"{key}.masked_terms")
+    return cfg
+
+
+def fill_algorithm_cfg_from_env(alg_cfg: dict, env: VecEnv) -> dict:
+    """Return a copy of an algorithm cfg with PCGrad's ``pcgrad_num_tasks`` filled from ``env.num_experts`` (one task
+    per fault condition's expert) where PCGrad is on and the count is missing or ``"auto"``."""
+    cfg = copy.deepcopy(alg_cfg)
+    if cfg.get("use_pcgrad") and cfg.get("pcgrad_num_tasks", "auto") in ("auto", None):
+        if getattr(env, "num_experts", None) is None:
+            raise ValueError("algorithm.pcgrad_num_tasks is 'auto' but the env has no attribute 'num_experts'")
+        cfg["pcgrad_num_tasks"] = int(env.num_experts)
     return cfg
 
 
@@ -195,6 +207,7 @@ class FaultLocoRunner(OnPolicyRunner):
         for side in ("actor", "critic"):
             train_cfg[side] = fill_model_cfg_from_env(train_cfg[side], env)
         check_expert_outputs_cover_faults(train_cfg["actor"], env)
+        train_cfg["algorithm"] = fill_algorithm_cfg_from_env(train_cfg["algorithm"], env)
         super().__init__(env, train_cfg, log_dir, device)
         self.logger = FaultLogger(
             log_dir=log_dir,
