@@ -174,18 +174,24 @@ class FaultPPO(PPO):
         return [torch.where(tasks == k, per_sample, torch.zeros_like(per_sample)).sum() / n
                 for k in range(self.pcgrad_num_tasks)]
 
+    def pcgrad_task_gradients(self, task_losses: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Each PCGrad group's per-task gradients ``[tasks, params]`` (flat, float32), in one vmapped backward
+        pass per group (a row of the identity per task); the graph is kept for the full backward."""
+        stacked = torch.stack(task_losses)
+        basis = torch.eye(len(task_losses), dtype=stacked.dtype, device=stacked.device)
+        out = {}
+        for name, params in self._pcgrad_groups:
+            grads = torch.autograd.grad(stacked, params, grad_outputs=basis, retain_graph=True, allow_unused=True,
+                                        is_grads_batched=True)
+            out[name] = torch.cat([(torch.zeros(len(task_losses), p.numel(), dtype=p.dtype, device=p.device)
+                                    if g is None else g.reshape(len(task_losses), -1))
+                                   for p, g in zip(params, grads)], dim=1).float()
+        return out
+
     def _pcgrad_projected_grads(self, task_losses: list[torch.Tensor]) -> tuple[list, dict[str, torch.Tensor]]:
         """Per group, the sum of the projected per-task gradients (flat), and each group's conflict share."""
         merged, metrics = [], {}
-        stacked = torch.stack(task_losses)
-        basis = torch.eye(len(task_losses), dtype=stacked.dtype, device=stacked.device)
-        for name, params in self._pcgrad_groups:
-            # all tasks' gradients in one vmapped backward pass (one row of the identity per task)
-            grads = torch.autograd.grad(stacked, params, grad_outputs=basis, retain_graph=True, allow_unused=True,
-                                        is_grads_batched=True)
-            per_task = torch.cat([(torch.zeros(len(task_losses), p.numel(), dtype=p.dtype, device=p.device)
-                                   if g is None else g.reshape(len(task_losses), -1))
-                                  for p, g in zip(params, grads)], dim=1).float()
+        for name, per_task in self.pcgrad_task_gradients(task_losses).items():
             merged.append(project_conflicting(per_task).sum(dim=0))
             metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(per_task)
         return merged, metrics

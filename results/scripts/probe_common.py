@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from faultloco.cli.common import (
+    build_env,
     find_checkpoint,
     load_policy_checkpoint,
     load_run,
@@ -49,6 +50,16 @@ def probe_task_cfg(args: argparse.Namespace) -> dict:
     return resolve_task_cfg(args.run_info.task_cfg, ["faults.resample_on_reset=false", "faults.onset.mode=reset",
                                                      f"env.seed={args.seed}"] + args.task_overrides,
                             shipped=args.run_info.task)
+
+
+def probe_env(args: argparse.Namespace):
+    """The probe's env (:func:`probe_task_cfg`) with the fault set's modes spread evenly over the robots, robot n
+    in mode n % M, as ``faultloco-play`` does; returns ``(env, mode_of_env)``. (Without the assignment every robot
+    keeps the healthy pattern it is built with: the thirteenth and fourteenth sessions' probes ran that way.)"""
+    from faultloco.eval.rollout import assign_modes
+
+    env = build_env(probe_task_cfg(args), args.num_envs, args.device)
+    return env, assign_modes(env, list(env.fault_class_names))
 
 
 def probe_policy(env, args: argparse.Namespace):

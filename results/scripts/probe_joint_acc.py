@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import torch
 
-from faultloco.cli.common import build_env
-from probe_common import parse_probe_args, probe_policy, probe_task_cfg, write_probe_result
+from probe_common import parse_probe_args, probe_env, probe_policy, write_probe_result
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_probe_args(__doc__, argv, num_envs=64, steps=300)
-    env = build_env(probe_task_cfg(args), args.num_envs, args.device)
+    env, _ = probe_env(args)
     policy = probe_policy(env, args)
     for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
         if hasattr(policy, name):

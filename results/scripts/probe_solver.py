@@ -18,8 +18,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from faultloco.cli.common import build_env
-from probe_common import parse_probe_args, probe_policy, probe_task_cfg, write_probe_result
+from probe_common import parse_probe_args, probe_env, probe_policy, write_probe_result
 
 
 def expected_max(counts: torch.Tensor, worlds: int) -> float:
@@ -36,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
                        help="the run's policy, or faultloco-bench's N(0, 0.5^2) actions (robots stumble and fall)")
 
     args = parse_probe_args(__doc__, argv, num_envs=256, steps=200, add_args=add_args)
-    env = build_env(probe_task_cfg(args), args.num_envs, args.device)
+    env, _ = probe_env(args)
     if args.actions == "policy":
         policy = probe_policy(env, args)
         for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
