@@ -572,6 +572,35 @@ def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp
     assert probe.expected_max(counts, 2) == pytest.approx(1.75)
 
 
+def test_probe_env_spreads_the_fault_sets_modes_over_the_robots(runs, monkeypatch):
+    """results/scripts/probe_common.py: robot n runs mode n % M (the thirteenth and fourteenth sessions' probes ran
+    every robot healthy because no mode was assigned)."""
+    common = _load_script("probe_common", monkeypatch)
+    args = common.parse_probe_args("probe", ["--run", str(runs["mlp"]), "--num-envs", "8"], num_envs=8, steps=1)
+    env, modes = common.probe_env(args)
+    names = list(env.fault_class_names)
+    assert len(names) > 1 and modes == [names[n % len(names)] for n in range(8)]
+    assert env.faults.pattern.tolist() == [env.faults.class_names.index(m) for m in modes]
+
+
+def test_probe_gradient_conflicts_reports_every_pair_and_leaves_the_policy_alone(runs, tmp_path, monkeypatch):
+    """results/scripts/probe_gradient_conflicts.py: cosines in [-1, 1] for every pair of conditions, in the actor
+    and the critic, and samples from every condition (the probe itself fails if the parameters moved)."""
+    probe = _load_script("probe_gradient_conflicts", monkeypatch)
+    for name in ("moe", "mlp"):
+        out = tmp_path / f"{name}.json"
+        assert probe.main(["--run", str(runs[name]), "--num-envs", "8", "--rollouts", "1", "--warmup", "0",
+                           "--out", str(out)]) == 0
+        result = json.loads(out.read_text())
+        assert set(result["groups"]) == {"actor", "critic"} and all(c > 0 for c in result["samples_per_task"].values())
+        for group in result["groups"].values():
+            assert len(group["pairs"]) == 6 and len(group["pooled"]["pairs"]) == 6
+            cosines = [v["mean_cosine"] for v in group["pairs"].values()]
+            cosines += [v["cosine"] for v in group["pooled"]["pairs"].values()]
+            assert all(-1.0 - 1e-6 <= c <= 1.0 + 1e-6 for c in cosines)
+            assert all(0 < n for n in group["mean_grad_norm"].values())
+
+
 def test_probe_armature_constants_compares_kept_against_recomputed_constants(tmp_path, monkeypatch):
     """results/scripts/probe_armature_constants.py: a smaller armature raises the inverse weights, and at the
     shortest horizon keeping the old constants moves the joints less than the armature change itself does."""
