@@ -54,6 +54,11 @@ step ppo_dense 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent m
   critic.inference_dispatch=dense
 step ppo_graph 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph.json" algorithm.cuda_graph_update=true
+# PCGrad over the fault conditions (the released MoE's setting), captured; and its two gradient paths, eager
+step ppo_graph_pcgrad 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_pcgrad.json" algorithm.cuda_graph_update=true algorithm.use_pcgrad=true
+step pcgrad_paths 120 python benchmarks/pcgrad_paths.py --num-envs 16384 --device cuda --rounds 1 \
+  --out "$OUT/pcgrad_paths.json"
 step ppo_graph_grouped_mm 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_grouped_mm.json" algorithm.cuda_graph_update=true \
   actor.train_dispatch=grouped_mm actor.inference_dispatch=grouped_mm critic.train_dispatch=grouped_mm

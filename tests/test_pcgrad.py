@@ -174,3 +174,53 @@ def test_a_learned_gate_shares_every_policy_parameter_but_the_estimators() -> No
     estimator = {id(p) for p in alg.actor.estimator.parameters()}
     assert shared == {id(p) for p in alg.actor.parameters()} - estimator
     assert {id(p) for p in alg.actor.gate.parameters()} <= shared
+
+
+def test_the_encoders_task_gradients_through_its_output_equal_the_whole_graphs() -> None:
+    """The MoE's per-condition gradients, backpropagated from the encoder's output through the encoder alone, are
+    the per-condition losses' gradients through the whole network (the slower way, used for models without a
+    shared module)."""
+    recorded = {}
+    for way in ("output", "whole"):
+        alg, batch = _algorithm(True, [0.25, 0.25, 0.25, 0.25])
+        assert set(alg._pcgrad_captures) == {"actor", "critic"}
+        if way == "whole":
+            alg._pcgrad_captures = {}
+        inner = alg.pcgrad_task_gradients
+        alg.pcgrad_task_gradients = lambda *a, inner=inner, way=way: recorded.setdefault(way, inner(*a))
+        alg._mini_batch_step(batch)
+        recorded[way + "_grads"] = _grads(alg.actor.encoder.parameters())
+    for name in ("actor", "critic"):
+        assert recorded["output"][name].shape == (4, recorded["whole"][name].shape[1])
+        assert torch.allclose(recorded["output"][name], recorded["whole"][name], rtol=1e-4, atol=1e-7), name
+    assert torch.allclose(recorded["output_grads"], recorded["whole_grads"], rtol=1e-4, atol=1e-7)
+
+
+def test_pcgrad_keeps_the_aux_losses_gradient_on_the_shared_parameters() -> None:
+    """A learned gate's load-balance and entropy losses reach the parameters PCGrad projects: with one fault
+    condition (nothing to project) the gradient is plain PPO's plus theirs, as without PCGrad."""
+    grads = []
+    for use_pcgrad in (True, False):
+        cfg = small_train_cfg("gated", aux_loss_coefs={"vel_est": 0.0, "fault_cls": 0.0, "load_balance": 1.0,
+                                                       "gate_entropy": 0.5})
+        cfg["multi_gpu"] = None
+        cfg["algorithm"].update(num_learning_epochs=1, num_mini_batches=1, max_grad_norm=1e9, use_pcgrad=use_pcgrad,
+                                pcgrad_num_tasks=4)  # fmt: skip
+        env = ToyFaultEnv(num_envs=16, seed=0, fault_probs=[1.0, 0.0, 0.0, 0.0])
+        obs = env.get_observations()
+        torch.manual_seed(0)
+        alg = resolve_callable(cfg["algorithm"]["class_name"]).construct_algorithm(obs, env, cfg, "cpu")
+        alg.train_mode()
+        alg.optimizer.step = lambda *a, **k: None
+        torch.manual_seed(1)
+        with torch.inference_mode():
+            for _ in range(cfg["num_steps_per_env"]):
+                actions = alg.act(obs)
+                obs, rew, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rew, dones, extras)
+            alg.compute_returns(obs)
+        torch.manual_seed(2)
+        alg._mini_batch_step(next(alg.storage.mini_batch_generator(1, 1)))
+        grads.append(_grads(alg.actor.gate.parameters()))
+    aux_only = grads[1].abs().max()
+    assert aux_only > 0 and torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-7)

@@ -82,6 +82,10 @@ class GatedMoEActor(MoEActor):
     def schedule_probs(self) -> dict[str, float]:
         return {"estimator_velocity": super().schedule_probs()["estimator_velocity"]}
 
+    def pcgrad_shared_module(self) -> None:
+        """None: the gate and the std are shared too (:meth:`pcgrad_shared_parameters`), not just the encoder."""
+        return None
+
     def pcgrad_shared_parameters(self) -> list[nn.Parameter]:
         """Every policy parameter (FaultPPO's ``use_pcgrad``): each sample's gate mixes all experts and the std
         is shared, so every fault condition's loss reaches them all. Not the estimator's or classifier's."""

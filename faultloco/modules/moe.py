@@ -292,10 +292,11 @@ class _MoEBase(nn.Module):
     def _read_index(obs: TensorDict, key: str, lead: torch.Size) -> torch.Tensor:
         return obs[key].reshape(lead).long()
 
-    def pcgrad_shared_parameters(self) -> list[nn.Parameter]:
-        """The parameters every fault condition's loss reaches (FaultPPO's ``use_pcgrad``): the shared encoder.
-        Each head, and each expert's std row, sees only the samples routed to it."""
-        return list(self.encoder.parameters())
+    def pcgrad_shared_module(self) -> nn.Module | None:
+        """The module whose parameters every fault condition's loss reaches (FaultPPO's ``use_pcgrad``): the shared
+        encoder. Each head, and each expert's std row, sees only the samples routed to it. Its output for a sample
+        depends on that sample alone, so PCGrad backpropagates the per-condition gradients through it only."""
+        return self.encoder
 
     # -- dispatch -------------------------------------------------------------------------------------------
     def _dispatch_mode(self) -> str:

@@ -37,7 +37,13 @@ from tensordict import TensorDict
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 
-from .pcgrad import conflict_share, project_conflicting
+from .pcgrad import (
+    OutputCapture,
+    conflict_share,
+    project_conflicting,
+    task_gradients_of_losses,
+    task_gradients_through_output,
+)
 
 __all__ = ["FaultPPO", "MATMUL_PRECISIONS"]
 
@@ -157,55 +163,72 @@ class FaultPPO(PPO):
         self.pcgrad_num_tasks, self.pcgrad_task_group = int(num_tasks), task_group
         policy = self._clip_groups[0]
         self._pcgrad_groups: list[tuple[str, list[nn.Parameter]]] = []
+        self._pcgrad_captures: dict[str, OutputCapture] = {}  # groups whose task gradients start at a module output
         for name, model, fallback in (("actor", self.actor, policy), ("critic", self.critic, None)):
-            shared_fn = getattr(model, "pcgrad_shared_parameters", None)
-            params = list(shared_fn()) if callable(shared_fn) else list(fallback or model.parameters())
+            module_fn = getattr(model, "pcgrad_shared_module", None)
+            module = module_fn() if callable(module_fn) else None
+            if module is not None:
+                params = list(module.parameters())
+            else:
+                shared_fn = getattr(model, "pcgrad_shared_parameters", None)
+                params = list(shared_fn()) if callable(shared_fn) else list(fallback or model.parameters())
             params = [p for p in params if p.requires_grad]
             if params:
                 self._pcgrad_groups.append((name, params))
+                if module is not None:
+                    self._pcgrad_captures[name] = OutputCapture(module)
 
-    def _pcgrad_task_losses(self, batch: RolloutStorage.Batch, per_sample: torch.Tensor) -> list[torch.Tensor]:
-        """The PPO loss split by task: ``sum_k L_k`` is the mini-batch mean of ``per_sample``."""
+    def _pcgrad_sample_tasks(self, batch: RolloutStorage.Batch, num_samples: int) -> tuple[torch.Tensor, int]:
+        """Each sample's task index ``[B]`` (the fault condition) and the number of tasks."""
         tasks = batch.observations[self.pcgrad_task_group].reshape(-1).long()
-        if tasks.shape[0] != per_sample.shape[0]:
+        if tasks.shape[0] != num_samples:
             raise ValueError(f"observation '{self.pcgrad_task_group}' has {tasks.shape[0]} entries for "
-                             f"{per_sample.shape[0]} samples: it must hold one task index per sample")
-        n = per_sample.shape[0]
-        return [torch.where(tasks == k, per_sample, torch.zeros_like(per_sample)).sum() / n
-                for k in range(self.pcgrad_num_tasks)]
+                             f"{num_samples} samples: it must hold one task index per sample")
+        return tasks, self.pcgrad_num_tasks
 
-    def pcgrad_task_gradients(self, task_losses: list[torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Each PCGrad group's per-task gradients ``[tasks, params]`` (flat, float32), in one vmapped backward
-        pass per group (a row of the identity per task); the graph is kept for the full backward."""
-        stacked = torch.stack(task_losses)
-        basis = torch.eye(len(task_losses), dtype=stacked.dtype, device=stacked.device)
-        out = {}
+    def pcgrad_task_gradients(self, loss: torch.Tensor, per_sample: torch.Tensor, tasks: torch.Tensor,
+                              num_tasks: int) -> dict[str, torch.Tensor]:
+        """Runs ``loss.backward()`` and returns each PCGrad group's per-task gradients ``[tasks, params]`` of the
+        PPO loss (``per_sample``'s mini-batch mean, split by ``tasks``), flat float32 (module pcgrad)."""
+        mask = tasks.unsqueeze(0) == torch.arange(num_tasks, device=tasks.device).unsqueeze(1)  # [K, B]
+        out: dict[str, torch.Tensor] = {}
+        whole = [(name, params) for name, params in self._pcgrad_groups if name not in self._pcgrad_captures]
+        if whole:  # before the backward below frees the graph
+            task_losses = torch.where(mask, per_sample.unsqueeze(0), torch.zeros_like(per_sample)).sum(dim=1)
+            task_losses = task_losses / per_sample.shape[0]
+            for name, params in whole:
+                out[name] = task_gradients_of_losses(task_losses, params)
+        outputs = {name: capture.take() for name, capture in self._pcgrad_captures.items()}
+        output_grads: dict[str, torch.Tensor] = {}
+        hooks = [z.register_hook(lambda g, name=name: output_grads.__setitem__(name, g)) for name, z in outputs.items()]
+        loss.backward(retain_graph=bool(outputs))
+        for hook in hooks:
+            hook.remove()
         for name, params in self._pcgrad_groups:
-            grads = torch.autograd.grad(stacked, params, grad_outputs=basis, retain_graph=True, allow_unused=True,
-                                        is_grads_batched=True)
-            out[name] = torch.cat([(torch.zeros(len(task_losses), p.numel(), dtype=p.dtype, device=p.device)
-                                    if g is None else g.reshape(len(task_losses), -1))
-                                   for p, g in zip(params, grads)], dim=1).float()
+            if name in outputs:
+                out[name] = task_gradients_through_output(outputs[name], output_grads[name], mask, params)
         return out
 
-    def _pcgrad_projected_grads(self, task_losses: list[torch.Tensor]) -> tuple[list, dict[str, torch.Tensor]]:
-        """Per group, the sum of the projected per-task gradients (flat), and each group's conflict share."""
-        merged, metrics = [], {}
-        for name, per_task in self.pcgrad_task_gradients(task_losses).items():
-            merged.append(project_conflicting(per_task).sum(dim=0))
-            metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(per_task)
-        return merged, metrics
-
-    def _write_pcgrad_grads(self, merged: list[torch.Tensor]) -> None:
-        for (_, params), flat in zip(self._pcgrad_groups, merged):
+    def _pcgrad_backward(self, loss: torch.Tensor, per_sample: torch.Tensor,
+                         batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """``loss.backward()``, then each group's PPO gradient replaced by the sum of its projected per-task
+        gradients (the aux losses' share of the gradient stays); returns each group's conflict share."""
+        tasks, num_tasks = self._pcgrad_sample_tasks(batch, per_sample.shape[0])
+        per_task = self.pcgrad_task_gradients(loss, per_sample, tasks, num_tasks)
+        metrics = {}
+        for name, params in self._pcgrad_groups:
+            g = per_task[name]
+            change = project_conflicting(g).sum(dim=0) - g.sum(dim=0)
             offset = 0
             for p in params:
-                grad = flat[offset:offset + p.numel()].view_as(p)
+                step = change[offset:offset + p.numel()].view_as(p).to(p.dtype)
                 if p.grad is None:
-                    p.grad = grad.to(p.dtype).clone()
+                    p.grad = step.clone()
                 else:
-                    p.grad.copy_(grad)
+                    p.grad.add_(step)
                 offset += p.numel()
+            metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(g)
+        return metrics
 
     # ------------------------------------------------------------------------------------------------------
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -235,6 +258,9 @@ class FaultPPO(PPO):
                 batch.advantages = (batch.advantages - batch.advantages.mean()) / (batch.advantages.std() + 1e-8)
         if self.symmetry:
             self.symmetry.augment_batch(batch, original_batch_size)
+        if self.use_pcgrad:
+            for capture in self._pcgrad_captures.values():
+                capture.arm()
 
         with torch.amp.autocast(  # type: ignore[attr-defined]
             device_type=torch.device(self.device).type, enabled=self.use_mixed_precision, dtype=torch.bfloat16
@@ -270,11 +296,10 @@ class FaultPPO(PPO):
 
             entropy_mean = entropy.mean()
             loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
-            task_losses = None
-            if self.use_pcgrad:
+            per_sample = None
+            if self.use_pcgrad:  # the PPO loss per sample: its mini-batch mean is the PPO part of ``loss``
                 per_sample = (surrogate_per_sample.reshape(-1) + self.value_loss_coef * value_per_sample.reshape(-1)
                               - self.entropy_coef * entropy.reshape(-1))
-                task_losses = self._pcgrad_task_losses(batch, per_sample)
 
             # auxiliary losses of the actor (velocity estimator, fault classifier, gate losses)
             aux_losses: dict[str, torch.Tensor] = {}
@@ -297,11 +322,10 @@ class FaultPPO(PPO):
 
         self.optimizer.zero_grad()
         pcgrad_metrics: dict[str, torch.Tensor] = {}
-        if task_losses is not None:  # the per-task gradients first: the backward below frees the graph
-            merged, pcgrad_metrics = self._pcgrad_projected_grads(task_losses)
-        loss.backward()
-        if task_losses is not None:
-            self._write_pcgrad_grads(merged)
+        if per_sample is not None:
+            pcgrad_metrics = self._pcgrad_backward(loss, per_sample, batch)
+        else:
+            loss.backward()
         if self.rnd:
             self.rnd.optimizer.zero_grad()
             rnd_loss.backward()

@@ -21,7 +21,8 @@ the gradient of one large batch (``pooled``: every measured sample of a conditio
 mini-batch holds per condition at 16,384 envs). Its halves' cosine c gives the pooled gradient's reliability
 r = 2c / (1 + c) (Spearman-Brown: the share of its squared norm that is signal, if the halves' noise is
 independent and of equal size), and a pair's cosine divided by sqrt(r_i r_j) estimates the cosine of the two
-conditions' noise-free gradients (``disattenuated``; only where both reliabilities are positive).
+conditions' noise-free gradients (``disattenuated``). The ratio is only as good as the reliabilities: it is
+reported where both are at least 0.5 (at least half of each pooled gradient is signal).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ import torch
 from faultloco.cli.common import find_checkpoint, load_policy_checkpoint
 from faultloco.runners import FaultLocoRunner
 from probe_common import parse_probe_args, probe_env, write_probe_result
+
+MIN_RELIABILITY = 0.5  # below it, dividing by sqrt(r_i r_j) mostly amplifies noise
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,24 +67,22 @@ def main(argv: list[str] | None = None) -> int:
     recorded: list[dict[str, torch.Tensor]] = []
     task_gradients = alg.pcgrad_task_gradients
 
-    def record(task_losses):  # noqa: ANN001, ANN202
-        grads = task_gradients(task_losses)
+    def record(*args):  # noqa: ANN002, ANN202
+        grads = task_gradients(*args)
         recorded.append({k: v.detach().clone() for k, v in grads.items()})
         return grads
 
     alg.pcgrad_task_gradients = record
     halves = torch.Generator(device=env.device).manual_seed(args.seed)
+    sample_tasks = alg._pcgrad_sample_tasks
 
-    def split_task_losses(batch, per_sample):  # noqa: ANN001, ANN202
-        """Rows 2k and 2k + 1: condition k's loss on a random half of its samples each (their sum: its loss)."""
-        tasks = batch.observations[alg.pcgrad_task_group].reshape(-1).long()
+    def split_tasks(batch, num_samples):  # noqa: ANN001, ANN202
+        """Tasks 2k and 2k + 1: a random half of condition k's samples each (their sum: its loss)."""
+        tasks, k = sample_tasks(batch, num_samples)
         half = torch.rand(tasks.shape, generator=halves, device=tasks.device) < 0.5
-        n = per_sample.shape[0]
-        zero = torch.zeros_like(per_sample)
-        return [torch.where((tasks == k) & (half == bool(h)), per_sample, zero).sum() / n
-                for k in range(alg.pcgrad_num_tasks) for h in (0, 1)]
+        return 2 * tasks + half.long(), 2 * k
 
-    alg._pcgrad_task_losses = split_task_losses
+    alg._pcgrad_sample_tasks = split_tasks
     counts = torch.zeros(alg.pcgrad_num_tasks, dtype=torch.long)
     obs = env.get_observations()
     for rollout in range(args.warmup + args.rollouts):
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         for i, j in itertools.combinations(range(k), 2):
             c = cos(full_sums[i], full_sums[j])
             entry = {"cosine": c}
-            if reliability[i] > 0 and reliability[j] > 0:
+            if min(reliability[i], reliability[j]) >= MIN_RELIABILITY:
                 entry["disattenuated"] = c / (reliability[i] * reliability[j]) ** 0.5
             pairs[f"{label(i)} / {label(j)}"] = entry
         return {"halves_cosine": {label(i): halves[i] for i in range(k)},
