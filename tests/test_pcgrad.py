@@ -48,11 +48,11 @@ def test_projection_removes_every_conflict_with_the_tasks_it_was_projected_again
         project_conflicting(torch.zeros(5))
 
 
-def _algorithm(use_pcgrad: bool, fault_probs: list[float], actor: str = "moe"):  # noqa: ANN202
+def _algorithm(use_pcgrad: bool, fault_probs: list[float], actor: str = "moe", **algorithm):  # noqa: ANN202
     cfg = small_train_cfg(actor, aux_loss_coefs={"vel_est": 0.0, "fault_cls": 0.0} if actor == "moe" else {})
     cfg["multi_gpu"] = None
     cfg["algorithm"].update(num_learning_epochs=1, num_mini_batches=1, max_grad_norm=1e9, use_pcgrad=use_pcgrad,
-                            pcgrad_num_tasks=4)  # fmt: skip
+                            pcgrad_num_tasks=4, **algorithm)  # fmt: skip
     env = ToyFaultEnv(num_envs=32, seed=0, fault_probs=fault_probs)
     obs = env.get_observations()
     torch.manual_seed(0)
@@ -224,3 +224,22 @@ def test_pcgrad_keeps_the_aux_losses_gradient_on_the_shared_parameters() -> None
         grads.append(_grads(alg.actor.gate.parameters()))
     aux_only = grads[1].abs().max()
     assert aux_only > 0 and torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-7)
+
+
+def test_pcgrad_networks_leaves_the_others_plain() -> None:
+    """``pcgrad_networks: [critic]`` projects the critic's encoder only: the actor gets plain PPO's gradient."""
+    pc, batch = _algorithm(True, [0.25, 0.25, 0.25, 0.25], pcgrad_networks=["critic"])
+    plain, plain_batch = _algorithm(False, [0.25, 0.25, 0.25, 0.25])
+    assert [name for name, _ in pc._pcgrad_groups] == ["critic"]
+    out = pc._mini_batch_step(batch)
+    plain._mini_batch_step(plain_batch)
+    assert "PCGrad/critic_conflict_share" in out and "PCGrad/actor_conflict_share" not in out
+    for (n, p), q in zip(pc.actor.named_parameters(), plain.actor.parameters()):
+        if p.grad is not None:
+            assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-7), n
+    assert float(out["PCGrad/critic_conflict_share"]) > 0  # so the critic's projection changes its gradient
+    assert not torch.allclose(_grads(pc.critic.encoder.parameters()), _grads(plain.critic.encoder.parameters()),
+                                  rtol=1e-4, atol=1e-7)
+    for bad in (["policy"], []):
+        with pytest.raises(ValueError, match="pcgrad_networks must be a non-empty subset"):
+            _algorithm(True, [0.25, 0.25, 0.25, 0.25], pcgrad_networks=bad)

@@ -24,9 +24,10 @@ algorithm:
   desired_kl: 0.01
   normalize_advantage_per_mini_batch: false
   aux_loss_coefs: {}
-  use_pcgrad: false          # PCGrad over the fault conditions' PPO gradients (on in the released MoE; costs a backward per condition; docs/usage.md)
+  use_pcgrad: false          # PCGrad over the fault conditions' PPO gradients (on in the released MoE; costs a batched backward per network; docs/usage.md)
   pcgrad_num_tasks: auto     # PCGrad's tasks: auto = the env's experts
   pcgrad_task_group: expert  # the observation key with each sample's task (fault condition) index
+  pcgrad_networks: [actor, critic]  # the networks PCGrad projects (docs/usage.md)
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
   matmul_precision: high   # TF32 tensor cores for float32 matmuls on CUDA (docs/benchmarks.md)

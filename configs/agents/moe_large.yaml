@@ -27,9 +27,10 @@ algorithm:
   aux_batch_fraction: 1.0    # share of each mini-batch the aux losses see (< 1: faster update; docs/benchmarks.md)
   aux_learning_rate: 1.0e-3  # the estimator and classifier in an Adam group of their own at this fixed rate (the authors trained them apart at 1e-3); null: the policy's KL-adapted rate (the runs before the fifteenth session)
   log_aux_metrics: true
-  use_pcgrad: false          # PCGrad over the fault conditions' PPO gradients (on in the released MoE; costs a backward per condition; docs/usage.md)
+  use_pcgrad: false          # PCGrad over the fault conditions' PPO gradients (on in the released MoE; costs a batched backward per network; docs/usage.md)
   pcgrad_num_tasks: auto     # PCGrad's tasks: auto = the env's experts
   pcgrad_task_group: expert  # the observation key with each sample's task (fault condition) index
+  pcgrad_networks: [actor, critic]  # the networks PCGrad projects (docs/usage.md)
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
   matmul_precision: high   # TF32 tensor cores for float32 matmuls on CUDA (docs/benchmarks.md)

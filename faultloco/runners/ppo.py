@@ -67,6 +67,7 @@ class FaultPPO(PPO):
         use_pcgrad: bool = False,
         pcgrad_num_tasks: int | str = "auto",
         pcgrad_task_group: str = "expert",
+        pcgrad_networks: tuple[str, ...] | list[str] = ("actor", "critic"),
         **ppo_kwargs,
     ) -> None:
         """Args:
@@ -89,10 +90,13 @@ class FaultPPO(PPO):
             their own (the authors trained them with their own Adam at 1e-3, reference.md §7.3). None: they share
             the policy's group, whose KL-adaptive rate (1e-5 to 1e-2) follows the policy's KL, not theirs.
         use_pcgrad: PCGrad on the PPO loss, one task per fault condition (:mod:`faultloco.runners.pcgrad`; the
-            released MoE's ``use_pcgrad: true``). Costs one extra backward pass per task and mini-batch.
+            released MoE's ``use_pcgrad: true``). Costs a batched backward pass per network and mini-batch: through
+            the MoE's encoder alone, or the whole network for models without a ``pcgrad_shared_module()``.
         pcgrad_num_tasks: the number of tasks (the env's experts); ``"auto"``: the actor's ``num_experts``
             (FaultLocoRunner fills it from the env).
         pcgrad_task_group: the observation key holding each sample's task index (the env's ``expert``).
+        pcgrad_networks: which networks PCGrad projects, a subset of ``actor`` and ``critic`` (both in the
+            released setting, as far as is known); the others keep their plain PPO gradient.
         ppo_kwargs: the rsl_rl PPO constructor arguments (unknown keys raise a TypeError there).
         """
         if not 0.0 < float(aux_batch_fraction) <= 1.0:
@@ -118,7 +122,7 @@ class FaultPPO(PPO):
         self._clip_groups = self._gradient_clip_groups(actor)
         self.use_pcgrad = bool(use_pcgrad)
         if self.use_pcgrad:
-            self._setup_pcgrad(pcgrad_num_tasks, pcgrad_task_group)
+            self._setup_pcgrad(pcgrad_num_tasks, pcgrad_task_group, pcgrad_networks)
         names = list(getattr(actor, "aux_loss_names", []))
         unknown = [k for k, v in self.aux_loss_coefs.items() if k not in names and v != 0.0]
         if unknown:
@@ -145,7 +149,7 @@ class FaultPPO(PPO):
         taken = {id(p) for group in aux for p in group}
         return [[p for p in actor.parameters() if id(p) not in taken], *aux]
 
-    def _setup_pcgrad(self, num_tasks: int | str, task_group: str) -> None:
+    def _setup_pcgrad(self, num_tasks: int | str, task_group: str, networks: tuple[str, ...] | list[str]) -> None:
         """Tasks and the shared parameters PCGrad projects, one group per network (actor, critic)."""
         reasons = [name for name, on in (("symmetry augmentation", self.symmetry), ("RND", self.rnd),
                                          ("recurrent models", self.actor.is_recurrent or self.critic.is_recurrent))
@@ -160,11 +164,18 @@ class FaultPPO(PPO):
                     "number of experts or build through FaultLocoRunner, which fills it")
         if int(num_tasks) < 2:
             raise ValueError(f"algorithm.use_pcgrad needs at least 2 tasks, got pcgrad_num_tasks={num_tasks!r}")
+        networks = [networks] if isinstance(networks, str) else list(networks)
+        unknown = [n for n in networks if n not in ("actor", "critic")]
+        if unknown or not networks:
+            raise ValueError(f"algorithm.pcgrad_networks must be a non-empty subset of ['actor', 'critic'], got "
+                             f"{networks!r}")
         self.pcgrad_num_tasks, self.pcgrad_task_group = int(num_tasks), task_group
         policy = self._clip_groups[0]
         self._pcgrad_groups: list[tuple[str, list[nn.Parameter]]] = []
         self._pcgrad_captures: dict[str, OutputCapture] = {}  # groups whose task gradients start at a module output
         for name, model, fallback in (("actor", self.actor, policy), ("critic", self.critic, None)):
+            if name not in networks:
+                continue
             module_fn = getattr(model, "pcgrad_shared_module", None)
             module = module_fn() if callable(module_fn) else None
             if module is not None:
