@@ -48,12 +48,16 @@ def test_projection_removes_every_conflict_with_the_tasks_it_was_projected_again
         project_conflicting(torch.zeros(5))
 
 
-def _algorithm(use_pcgrad: bool, fault_probs: list[float], actor: str = "moe", **algorithm):  # noqa: ANN202
-    cfg = small_train_cfg(actor, aux_loss_coefs={"vel_est": 0.0, "fault_cls": 0.0} if actor == "moe" else {})
+def _algorithm(use_pcgrad: bool, fault_probs: list[float], actor: str = "moe", aux_loss_coefs: dict | None = None,
+               num_envs: int = 32, **algorithm):  # noqa: ANN202
+    """An algorithm whose optimizer never steps, and one full-rollout mini-batch of the toy env."""
+    if aux_loss_coefs is None:
+        aux_loss_coefs = {"vel_est": 0.0, "fault_cls": 0.0} if actor == "moe" else {}
+    cfg = small_train_cfg(actor, aux_loss_coefs=aux_loss_coefs)
     cfg["multi_gpu"] = None
     cfg["algorithm"].update(num_learning_epochs=1, num_mini_batches=1, max_grad_norm=1e9, use_pcgrad=use_pcgrad,
                             pcgrad_num_tasks=4, **algorithm)  # fmt: skip
-    env = ToyFaultEnv(num_envs=32, seed=0, fault_probs=fault_probs)
+    env = ToyFaultEnv(num_envs=num_envs, seed=0, fault_probs=fault_probs)
     obs = env.get_observations()
     torch.manual_seed(0)
     alg = resolve_callable(cfg["algorithm"]["class_name"]).construct_algorithm(obs, env, cfg, "cpu")
@@ -201,26 +205,9 @@ def test_pcgrad_keeps_the_aux_losses_gradient_on_the_shared_parameters() -> None
     condition (nothing to project) the gradient is plain PPO's plus theirs, as without PCGrad."""
     grads = []
     for use_pcgrad in (True, False):
-        cfg = small_train_cfg("gated", aux_loss_coefs={"vel_est": 0.0, "fault_cls": 0.0, "load_balance": 1.0,
-                                                       "gate_entropy": 0.5})
-        cfg["multi_gpu"] = None
-        cfg["algorithm"].update(num_learning_epochs=1, num_mini_batches=1, max_grad_norm=1e9, use_pcgrad=use_pcgrad,
-                                pcgrad_num_tasks=4)  # fmt: skip
-        env = ToyFaultEnv(num_envs=16, seed=0, fault_probs=[1.0, 0.0, 0.0, 0.0])
-        obs = env.get_observations()
-        torch.manual_seed(0)
-        alg = resolve_callable(cfg["algorithm"]["class_name"]).construct_algorithm(obs, env, cfg, "cpu")
-        alg.train_mode()
-        alg.optimizer.step = lambda *a, **k: None
-        torch.manual_seed(1)
-        with torch.inference_mode():
-            for _ in range(cfg["num_steps_per_env"]):
-                actions = alg.act(obs)
-                obs, rew, dones, extras = env.step(actions)
-                alg.process_env_step(obs, rew, dones, extras)
-            alg.compute_returns(obs)
-        torch.manual_seed(2)
-        alg._mini_batch_step(next(alg.storage.mini_batch_generator(1, 1)))
+        alg, batch = _algorithm(use_pcgrad, [1.0, 0.0, 0.0, 0.0], "gated", num_envs=16, aux_loss_coefs={
+            "vel_est": 0.0, "fault_cls": 0.0, "load_balance": 1.0, "gate_entropy": 0.5})
+        alg._mini_batch_step(batch)
         grads.append(_grads(alg.actor.gate.parameters()))
     aux_only = grads[1].abs().max()
     assert aux_only > 0 and torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-7)
