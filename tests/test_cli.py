@@ -599,6 +599,8 @@ def test_probe_gradient_conflicts_reports_every_pair_and_leaves_the_policy_alone
             cosines += [v["cosine"] for v in group["pooled"]["pairs"].values()]
             assert all(-1.0 - 1e-6 <= c <= 1.0 + 1e-6 for c in cosines)
             assert all(0 < n for n in group["mean_grad_norm"].values())
+            step = group["pcgrad_step"]
+            assert step["mean_change"] >= 0 and -1.0 - 1e-6 <= step["mean_cosine_to_plain"] <= 1.0 + 1e-6
 
 
 def test_probe_armature_constants_compares_kept_against_recomputed_constants(tmp_path, monkeypatch):

@@ -116,8 +116,10 @@ def test_fault_ppo_sums_the_projected_per_condition_gradients(actor: str) -> Non
         g = torch.stack(per_task[name])
         expected = project_conflicting(g).sum(dim=0)
         assert torch.allclose(_grads(params), expected, rtol=1e-4, atol=1e-6), name
+        step_change = float(out[f"PCGrad/{name}_step_change"])
+        assert step_change == pytest.approx(float((expected - g.sum(dim=0)).norm() / g.sum(dim=0).norm()), rel=1e-3)
         if conflict_share(g) > 0:
-            assert not torch.allclose(_grads(params), g.sum(dim=0), rtol=1e-4, atol=1e-6)
+            assert step_change > 0 and not torch.allclose(_grads(params), g.sum(dim=0), rtol=1e-4, atol=1e-6)
     # the parameters only one condition reaches (the MoE's heads) keep the plain full-batch gradient
     if actor == "moe":
         plain._mini_batch_step(plain_batch)
@@ -130,7 +132,7 @@ def test_one_fault_condition_gives_the_plain_gradient() -> None:
     plain, plain_batch = _algorithm(False, [1.0, 0.0, 0.0, 0.0])
     out = pc._mini_batch_step(batch)
     plain._mini_batch_step(plain_batch)
-    assert float(out["PCGrad/actor_conflict_share"]) == 0.0
+    assert float(out["PCGrad/actor_conflict_share"]) == 0.0 and float(out["PCGrad/actor_step_change"]) == 0.0
     for (n, p), q in zip(pc.actor.named_parameters(), plain.actor.parameters()):
         if p.grad is not None:
             assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-7), n

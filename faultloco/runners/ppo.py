@@ -223,13 +223,15 @@ class FaultPPO(PPO):
     def _pcgrad_backward(self, loss: torch.Tensor, per_sample: torch.Tensor,
                          batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """``loss.backward()``, then each group's PPO gradient replaced by the sum of its projected per-task
-        gradients (the aux losses' share of the gradient stays); returns each group's conflict share."""
+        gradients (the aux losses' share of the gradient stays). Returns each group's conflict share and
+        ``step_change``, the norm of what the projection changed relative to the plain PPO gradient's."""
         tasks, num_tasks = self._pcgrad_sample_tasks(batch, per_sample.shape[0])
         per_task = self.pcgrad_task_gradients(loss, per_sample, tasks, num_tasks)
         metrics = {}
         for name, params in self._pcgrad_groups:
             g = per_task[name]
-            change = project_conflicting(g).sum(dim=0) - g.sum(dim=0)
+            plain = g.sum(dim=0)
+            change = project_conflicting(g).sum(dim=0) - plain
             offset = 0
             for p in params:
                 step = change[offset:offset + p.numel()].view_as(p).to(p.dtype)
@@ -239,6 +241,7 @@ class FaultPPO(PPO):
                     p.grad.add_(step)
                 offset += p.numel()
             metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(g)
+            metrics[f"PCGrad/{name}_step_change"] = change.norm() / plain.norm().clamp_min(1e-30)
         return metrics
 
     # ------------------------------------------------------------------------------------------------------

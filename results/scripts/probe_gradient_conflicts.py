@@ -35,6 +35,7 @@ import torch
 
 from faultloco.cli.common import find_checkpoint, load_policy_checkpoint
 from faultloco.runners import FaultLocoRunner
+from faultloco.runners.pcgrad import project_conflicting
 from probe_common import parse_probe_args, probe_env, write_probe_result
 
 MIN_RELIABILITY = 0.5  # below it, dividing by sqrt(r_i r_j) mostly amplifies noise
@@ -135,6 +136,18 @@ def main(argv: list[str] | None = None) -> int:
         return {"halves_cosine": {label(i): halves[i] for i in range(k)},
                 "reliability": {label(i): reliability[i] for i in range(k)}, "pairs": pairs}
 
+    order = torch.Generator(device=env.device).manual_seed(args.seed)
+
+    def pcgrad_step(full: torch.Tensor) -> dict:
+        """What PCGrad's projection would do to each mini-batch's PPO gradient ``[batches, k, params]``: the norm
+        of the change relative to the plain gradient's, and the cosine between the projected sum and the plain."""
+        plain = full.sum(dim=1)
+        merged = torch.stack([project_conflicting(g, generator=order).sum(dim=0) for g in full])
+        change = ((merged - plain).norm(dim=1) / plain.norm(dim=1).clamp_min(1e-30)).tolist()
+        cosine = ((merged * plain).sum(dim=1) / (merged.norm(dim=1) * plain.norm(dim=1)).clamp_min(1e-30)).tolist()
+        return {"mean_change": statistics.fmean(change), "median_change": statistics.median(change),
+                "mean_cosine_to_plain": statistics.fmean(cosine)}
+
     groups = {}
     for group in recorded[0]:
         rows = torch.stack([r[group] for r in recorded])  # [batches, 2 k, params]: halves of each condition
@@ -159,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             "halves_different_conditions_all": summary(cross_halves),
             "mean_grad_norm": {label(i): float(full[:, i].norm(dim=1).mean()) for i in range(k)},
             "pooled": pooled_cosines(half.sum(dim=0), label),
+            "pcgrad_step": pcgrad_step(full),
         }
     result = {"run": str(run.path), "checkpoint": str(find_checkpoint(run.path, args.checkpoint).name),
               "num_envs": args.num_envs, "rollouts": args.rollouts, "warmup": args.warmup,
@@ -174,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    {pair:>22}: cosine {v['mean_cosine']:+.3f}, conflict {v['conflict_share']:.0%}")
         for mode, v in g["halves_same_condition"].items():
             print(f"    {mode:>22} halves: cosine {v['mean_cosine']:+.3f}, conflict {v['conflict_share']:.0%}")
+        step = g["pcgrad_step"]
+        print(f"  PCGrad would change each mini-batch's gradient by {step['mean_change']:.0%} of its norm (median "
+              f"{step['median_change']:.0%}); projected against plain: cosine {step['mean_cosine_to_plain']:+.3f}")
         pooled = g["pooled"]
         print("  pooled over all mini-batches: halves' cosine " + ", ".join(
             f"{m} {c:+.3f}" for m, c in pooled["halves_cosine"].items()))
