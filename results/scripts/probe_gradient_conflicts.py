@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     run = args.run_info
     env, _ = probe_env(args)
     cfg = copy.deepcopy(run.agent_cfg)
-    cfg["algorithm"].update(use_pcgrad=True, pcgrad_num_tasks="auto", cuda_graph_update=False)
+    cfg["algorithm"].update(use_pcgrad=True, pcgrad_num_tasks="auto", pcgrad_networks=["actor", "critic"],
+                            cuda_graph_update=False)
     for key, value in (("routing", "label"), ("velocity_input", "true")):
         if key in cfg["actor"]:
             cfg["actor"][key] = value
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     alg = runner.alg
     alg.train_mode()
     alg.optimizer.step = lambda *a, **k: None  # measure only: the parameters stay the checkpoint's
+
     def parameters() -> dict[str, torch.Tensor]:
         return {f"{m}.{k}": v for m in ("actor", "critic") for k, v in getattr(alg, m).named_parameters()}
 
