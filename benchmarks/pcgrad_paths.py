@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
               f"all {', '.join(f'{t * 1e3:,.0f}' for t in times[way])} ms")
     if args.out:
         write_json(Path(args.out), {"agent": args.agent, "num_envs": args.num_envs, "steps": args.steps,
-                              "device": args.device, "update_s_fastest": best, "update_s_all": times,
-                              "torch": torch.__version__})
+                                    "device": args.device, "update_s_fastest": best, "update_s_all": times,
+                                    "torch": torch.__version__})
     return 0
 
 

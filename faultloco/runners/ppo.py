@@ -232,14 +232,12 @@ class FaultPPO(PPO):
             g = per_task[name]
             plain = g.sum(dim=0)
             change = project_conflicting(g).sum(dim=0) - plain
-            offset = 0
-            for p in params:
-                step = change[offset:offset + p.numel()].view_as(p).to(p.dtype)
+            for p, step in zip(params, change.split([p.numel() for p in params])):
+                step = step.view_as(p).to(p.dtype)
                 if p.grad is None:
                     p.grad = step.clone()
                 else:
                     p.grad.add_(step)
-                offset += p.numel()
             metrics[f"PCGrad/{name}_conflict_share"] = conflict_share(g)
             metrics[f"PCGrad/{name}_step_change"] = change.norm() / plain.norm().clamp_min(1e-30)
         return metrics
