@@ -200,7 +200,8 @@ class FaultPPO(PPO):
     def pcgrad_task_gradients(self, loss: torch.Tensor, per_sample: torch.Tensor, tasks: torch.Tensor,
                               num_tasks: int) -> dict[str, torch.Tensor]:
         """Runs ``loss.backward()`` and returns each PCGrad group's per-task gradients ``[tasks, params]`` of the
-        PPO loss (``per_sample``'s mini-batch mean, split by ``tasks``), flat float32 (:mod:`faultloco.runners.pcgrad`)."""
+        PPO loss (``per_sample``'s mini-batch mean, split by ``tasks``), flat float32
+        (:mod:`faultloco.runners.pcgrad`)."""
         mask = tasks.unsqueeze(0) == torch.arange(num_tasks, device=tasks.device).unsqueeze(1)  # [K, B]
         out: dict[str, torch.Tensor] = {}
         whole = [(name, params) for name, params in self._pcgrad_groups if name not in self._pcgrad_captures]
