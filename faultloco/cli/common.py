@@ -44,7 +44,8 @@ def split_overrides(items: list[str]) -> tuple[list[str], list[str]]:
         elif key.startswith("agent."):
             agent.append(item[len("agent."):])
         else:
-            raise CLIError(f"override {item!r}: the key must start with 'task.' or 'agent.' (e.g. agent.num_steps_per_env=8)")
+            raise CLIError(f"override {item!r}: the key must start with 'task.' or 'agent.' "
+                           "(e.g. agent.num_steps_per_env=8)")
     return task, agent
 
 

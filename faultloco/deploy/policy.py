@@ -60,7 +60,8 @@ class OnnxPolicy:
         flat, rough = 216, 385  # docs/observations.md; exports without metadata: the largest that fits
         return rough if self.policy_dim >= rough else flat
 
-    def __call__(self, policy_obs: np.ndarray, estimator_obs: np.ndarray | None = None, override: int = -1) -> PolicyOutput:
+    def __call__(self, policy_obs: np.ndarray, estimator_obs: np.ndarray | None = None,
+                 override: int = -1) -> PolicyOutput:
         feed = {self._policy_name: policy_obs.reshape(1, -1).astype(np.float32)}
         if self.estimator_dim:
             feed["estimator_obs"] = estimator_obs.reshape(1, -1).astype(np.float32)

@@ -49,13 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--faults", default="0:no_fail", help='fault schedule "T:PATTERN,..." (faults.get_pattern names)')
     p.add_argument("--commands", default="0:0.3,0,0", help='command schedule "T:VX,VY,WZ;..." (body frame)')
     p.add_argument("--command-script", default=None, help="YAML {commands: [{t, cmd}], faults: [{t, pattern}]}")
-    p.add_argument("--keyboard", action="store_true", help="interactive viewer: arrows vx/vy, q/e yaw, space stop, 1-9 faults")
+    p.add_argument("--keyboard", action="store_true",
+                   help="interactive viewer: arrows vx/vy, q/e yaw, space stop, 1-9 faults")
     p.add_argument("--video", default=None, help="MP4 path (offscreen, tracking camera)")
     p.add_argument("--fps", type=int, default=30)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--out", default=None, help="metrics JSON path")
-    p.add_argument("--expert-override", default="auto", help="auto (classifier routes) | label (scheduled fault's expert) | K")
+    p.add_argument("--expert-override", default="auto",
+                   help="auto (classifier routes) | label (scheduled fault's expert) | K")
     p.add_argument("--terrain", default="plane", choices=["plane", "rough"])
     p.add_argument("--tile", default="0,0", help="rough terrain: spawn tile ROW,COL")
     p.add_argument("--kp", type=float, default=None, help="PD gain (default: task robot.kp)")

@@ -589,7 +589,8 @@ class FaultLocoEnv(VecEnv):
         """Restore get_sim_state() output (after set_state() of the same moment)."""
         saved = state["obs"]
         if set(saved) != set(self._obs.keys()):
-            raise ValueError(f"saved observation groups {sorted(saved)} differ from the env's {sorted(self._obs.keys())}")
+            raise ValueError(f"saved observation groups {sorted(saved)} differ from the env's "
+                             f"{sorted(self._obs.keys())}")
         self.sim.set_state(state["sim"])
         load_tensor_state(self, self._BUFFERS, state["buffers"])
         self.feet.set_state(state["feet"])

@@ -17,8 +17,9 @@ Two network types (reference.md §7.3):
 
 ``masked_columns`` (``[[start, stop], ...]`` of the flat input) zeroes those inputs before the network, in the
 exports too. It exists for the classifier: under label routing a reduced-output expert leaves its dead joints'
-``last_action`` at the action noise alone (the policy outputs 0 there), so a classifier that sees ``last_action`` learns *which expert drives* rather
-than *what is broken*, and locks in once it routes itself (``results/scripts/probe_routing_shortcut.py``).
+``last_action`` at the action noise alone (the policy outputs 0 there), so a classifier that sees ``last_action``
+learns *which expert drives* rather than *what is broken*, and locks in once it routes itself
+(``results/scripts/probe_routing_shortcut.py``).
 ``masked_terms`` names estimator terms instead; ``FaultLocoRunner`` turns them into columns from the env's
 layout. The mask is a non-persistent buffer: checkpoints without it still load, and the config rebuilds it.
 """
@@ -79,7 +80,8 @@ class _TCNTrunk(nn.Module):
     ) -> None:
         super().__init__()
         if input_dim % history_length != 0:
-            raise ValueError(f"tcn: estimator input dim {input_dim} is not a multiple of history_length {history_length}")
+            raise ValueError(f"tcn: estimator input dim {input_dim} is not a multiple of "
+                             f"history_length {history_length}")
         self.history_length = int(history_length)
         self.num_features = input_dim // history_length
         blocks = []

@@ -924,7 +924,8 @@ class _OnnxMoEActor(_ExportMoEBase):
             return self._branch(k)(z)
         return torch.cond(e == k, self._branch(k), lambda zz: self._select(k + 1, e, zz), (z,))
 
-    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor, expert_override: torch.Tensor):  # noqa: ANN201
+    def forward(self, policy_obs: torch.Tensor, estimator_obs: torch.Tensor,  # noqa: ANN201
+                expert_override: torch.Tensor):
         vel, logits = self._aux(policy_obs, estimator_obs)
         override = expert_override.reshape(1).long()
         if self.route_by_label:

@@ -151,9 +151,9 @@ class FaultLogger(Logger):
         self.rewbuffer.extend(values[0])
         self.lenbuffer.extend(values[1])
 
-    def log(self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, loss_dict: dict,  # type: ignore[override]
-            learning_rate: float, action_std: torch.Tensor, rnd_weight: float | None, print_minimal: bool = False,
-            width: int = 80, pad: int = 40) -> None:  # fmt: skip
+    def log(self, it: int, start_it: int, total_it: int, collect_time: float,  # type: ignore[override]
+            learn_time: float, loss_dict: dict, learning_rate: float, action_std: torch.Tensor,
+            rnd_weight: float | None, print_minimal: bool = False, width: int = 80, pad: int = 40) -> None:  # fmt: skip
         self.flush_finished_episodes()
         action_std = active_action_std(action_std)
         losses = {k: v for k, v in loss_dict.items() if "/" not in k}
