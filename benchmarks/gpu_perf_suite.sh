@@ -35,9 +35,10 @@ step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 409
   --out "$OUT/env_graph.json" env.cuda_graph=true
 step env_graph_compiled 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph_compiled.json" env.cuda_graph=true env.compile_rewards=true  # fused reward terms
-# the Newton loop of a captured step waits for the slowest world: a lower cap (results/scripts/probe_solver.py,
-# docs/benchmarks.md "Fourteenth session") against env_graph's 10, bare physics and env step alike
-for it in 6 4; do
+# the Newton loop of a captured step waits for the slowest world: other caps (results/scripts/probe_solver.py,
+# docs/benchmarks.md "Fourteenth session") against env_graph's shipped 6, bare physics and env step alike: 10
+# (shipped until the twentieth session) and 4
+for it in 10 4; do
   step "env_graph_iter$it" 120 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
     --warmup 20 --out "$OUT/env_graph_iter$it.json" env.cuda_graph=true "sim.solver_iterations=$it"
 done

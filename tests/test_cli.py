@@ -558,12 +558,12 @@ def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp
     probe = _load_script("probe_solver", monkeypatch)
     out = tmp_path / "solver.json"
     assert probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "6", "--skip", "1",
-                       "--worlds", "1000", "--out", str(out), "task.sim.solver_iterations=6"]) == 0
+                       "--worlds", "1000", "--out", str(out), "task.sim.solver_iterations=4"]) == 0
     result = json.loads(out.read_text())
-    assert result["solver_iterations"] == 6 and len(result["niter_share"]) == 7
+    assert result["solver_iterations"] == 4 and len(result["niter_share"]) == 5
     assert sum(result["niter_share"]) == pytest.approx(1.0)
     predicted = result["expected_max_at_worlds"]
-    assert result["mean_niter"] - 1e-9 <= predicted["4"] <= predicted["1000"] <= 6
+    assert result["mean_niter"] - 1e-9 <= predicted["4"] <= predicted["1000"] <= 4
     assert 0.0 <= result["gait"]["duty_factor"] <= 1.0 and result["gait"]["mean_last_air_time_s"] >= 0.0
     assert probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "3", "--skip", "0",
                        "--actions", "random", "--out", str(out)]) == 0

@@ -7,7 +7,7 @@ sim:
   decimation: 4              # 50 Hz policy
   nconmax: 48                # contacts per world (pool = nconmax x worlds)
   njmax: 512                 # rows per world: a fallen robot on the heightfield reaches >256 (up to 4 contacts per sphere-hfield pair, 4 rows each; measured, docs/benchmarks.md)
-  solver_iterations: 10
+  solver_iterations: 6       # Newton cap (10 before): same gait and reward, env step +8 % (docs/benchmarks.md)
   ls_iterations: 20
   ccd_iterations: 35         # GJK/EPA iterations of the sphere-heightfield collisions
   tolerance: null            # Newton solver tolerance; null: MuJoCo's 1e-8 (the captured loop waits for the slowest world)
@@ -49,7 +49,7 @@ env:
   # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).
   cuda_graph: true
   base_velocity_point: com   # com: the base COM's velocity, IsaacLab's root_lin_vel_b (the reference); origin: the base frame's origin (runs before the fifteenth session)
-  compile_rewards: false     # torch.compile the 25 reward terms into fused kernels (experimental; not yet measured on a GPU)
+  compile_rewards: false     # torch.compile the 25 reward terms into fused kernels (H100: env step +1.9 %, first step +15 s)
   seed: 42
 
 robot:
