@@ -73,6 +73,14 @@ step ppo_graph_auxfrac 90 python -m faultloco.cli.bench --ppo --task go2_rough -
 step ppo_bf16_auxfrac 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_bf16_auxfrac.json" algorithm.cuda_graph_update=true algorithm.use_mixed_precision=true \
   algorithm.aux_batch_fraction=0.125
+# the bias gradients as one matmul each instead of autograd's column sum (faultloco/modules/bias_grad.py);
+# compare with ppo_graph and ppo_bf16_auxfrac
+step ppo_graph_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_matmulbias.json" algorithm.cuda_graph_update=true \
+  algorithm.matmul_bias_grad=true
+step ppo_bf16_auxfrac_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16_auxfrac_matmulbias.json" algorithm.cuda_graph_update=true \
+  algorithm.use_mixed_precision=true algorithm.aux_batch_fraction=0.125 algorithm.matmul_bias_grad=true
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)
@@ -84,6 +92,8 @@ step profile_ppo 120 python benchmarks/profile_ppo.py --agent moe_large mlp_larg
   --out "$OUT/profile_ppo.json"
 step profile_ppo_bf16 120 python benchmarks/profile_ppo.py --agent moe_large --num-envs 16384 --steps 24 \
   --out "$OUT/profile_ppo_bf16.json" algorithm.use_mixed_precision=true
+step profile_ppo_matmulbias 120 python benchmarks/profile_ppo.py --agent moe_large mlp_large --num-envs 16384 \
+  --steps 24 --out "$OUT/profile_ppo_matmulbias.json" algorithm.matmul_bias_grad=true
 step train_graph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 --iterations 4 \
   --cuda-graph --out "$OUT/train_graph.json"
 step train_graph_ppograph 150 python benchmarks/train_throughput.py --agent moe_large --num-envs 16384 \

@@ -150,17 +150,18 @@ def classifier_route(
 
 def stacked_heads_dense(
     z: torch.Tensor, expert: torch.Tensor, w1: list[torch.Tensor], b1: list[torch.Tensor], act: nn.Module,
-    w2: list[torch.Tensor], b2: list[torch.Tensor],
+    w2: list[torch.Tensor], b2: list[torch.Tensor], linear=F.linear,
 ) -> torch.Tensor:  # fmt: skip
     """K one-hidden-layer heads (``w1[k]`` [H, L], ``w2[k]`` [D, H], as nn.Linear holds them) on every sample, in
     two matmuls instead of two per head, then each sample's own head's output.
 
     The hidden layers are stacked into one ``[K*H, L]`` matmul and the output layers into one block-diagonal
     ``[K*D, K*H]`` matmul whose off-diagonal blocks are exact zeros, so each head's parameters get exactly the
-    gradient of a per-head loop; only the float summation order differs."""
+    gradient of a per-head loop; only the float summation order differs. ``linear``: ``F.linear`` or a drop-in
+    (:func:`faultloco.modules.bias_grad.linear`)."""
     k, d_out = len(w1), w2[0].shape[0]
-    hidden = act(F.linear(z, torch.cat(w1), torch.cat(b1)))
-    y = F.linear(hidden, torch.block_diag(*w2), torch.cat(b2)).view(z.shape[0], k, d_out)
+    hidden = act(linear(z, torch.cat(w1), torch.cat(b1)))
+    y = linear(hidden, torch.block_diag(*w2), torch.cat(b2)).view(z.shape[0], k, d_out)
     return y.gather(1, expert.view(-1, 1, 1).expand(-1, 1, d_out)).squeeze(1)
 
 
@@ -223,6 +224,7 @@ class _MoEBase(nn.Module):
     """Shared encoder + K expert heads + dispatch. Subclasses decide the routing."""
 
     is_recurrent: bool = False
+    linear_fn = staticmethod(F.linear)  # of the stacked dense heads; faultloco.modules.bias_grad swaps it
 
     def _build_trunk(
         self,
@@ -309,7 +311,7 @@ class _MoEBase(nn.Module):
             return stacked_heads_grouped_mm(z, expert, *self._stacked_head_params())
         if mode == "dense":
             if self._grouped:
-                return stacked_heads_dense(z, expert, *self._stacked_head_params())
+                return stacked_heads_dense(z, expert, *self._stacked_head_params(), linear=self.linear_fn)
             onehot = expert_one_hot(expert, self.num_experts, z.dtype)
             out = None
             for k, head in enumerate(self.experts):

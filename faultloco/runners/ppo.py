@@ -37,6 +37,8 @@ from tensordict import TensorDict
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 
+from faultloco.modules.bias_grad import use_matmul_bias_grad
+
 from .pcgrad import (
     OutputCapture,
     conflict_share,
@@ -62,6 +64,7 @@ class FaultPPO(PPO):
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
         matmul_precision: str | None = None,
+        matmul_bias_grad: bool = False,
         aux_batch_fraction: float = 1.0,
         aux_learning_rate: float | None = None,
         use_pcgrad: bool = False,
@@ -80,6 +83,9 @@ class FaultPPO(PPO):
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
             process's setting as it is (an embedding project's own choice).
+        matmul_bias_grad: take every ``nn.Linear`` bias gradient of actor and critic as one matrix product
+            instead of autograd's column sum (:mod:`faultloco.modules.bias_grad`): the same gradient, to the
+            matmul precision, at less memory traffic on CUDA. Parameters and checkpoints are unchanged.
         aux_batch_fraction: share of each mini-batch the aux losses see, in (0, 1]. The mini-batches are
             random permutations of the rollout, so their leading samples are a uniform subsample: a view, no
             gather. The MoE's estimator and classifier get no gradient from PPO (the actor sees their outputs
@@ -110,6 +116,10 @@ class FaultPPO(PPO):
             raise ValueError(f"algorithm.aux_learning_rate must be positive or null, got {aux_learning_rate!r}")
         self.aux_learning_rate = None if aux_learning_rate is None else float(aux_learning_rate)
         super().__init__(actor, critic, storage, **ppo_kwargs)
+        self.matmul_bias_grad = bool(matmul_bias_grad)
+        if self.matmul_bias_grad:
+            use_matmul_bias_grad(self.actor)
+            use_matmul_bias_grad(self.critic)
         self.cuda_graph_update = bool(cuda_graph_update)
         if self.cuda_graph_update:
             self._check_capturable()
