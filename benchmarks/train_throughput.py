@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from faultloco.cli.common import split_overrides as split_cli_overrides
 from faultloco.cli.common import write_json
 from faultloco.config import load_named, parse_override
 from faultloco.envs import make_env
@@ -26,15 +27,9 @@ from faultloco.runners import FaultLocoRunner
 
 
 def split_overrides(items: list[str]) -> tuple[dict, list[str]]:
-    """``task.``-prefixed overrides -> make_env's dotted keys; the rest, ``agent.`` prefix dropped, for the agent."""
-    task, agent = {}, []
-    for item in items:
-        if item.startswith("task."):
-            key, value = parse_override(item[len("task."):])
-            task[".".join(key)] = value
-        else:
-            agent.append(item[len("agent."):] if item.startswith("agent.") else item)
-    return task, agent
+    """The CLIs' task/agent split, a bare key counting as the agent's -> (make_env's dotted keys, agent overrides)."""
+    task, agent = split_cli_overrides([i if i.startswith(("task.", "agent.")) else f"agent.{i}" for i in items])
+    return {".".join(key): value for key, value in map(parse_override, task)}, agent
 
 
 def main() -> None:

@@ -3,8 +3,8 @@
 autograd takes ``nn.Linear``'s bias gradient as ``grad_out.sum(0)``. Over a PPO mini-batch (98,304 rows) on an
 H100 that reduction ran at about 81 µs per call, about a fifth of the memory bandwidth: 17 such sums per MoE Large
 mini-batch step (16 of them bias gradients) took 27.6 ms of its update's 164 ms of kernel time, the MLP Large's 8
-took 13.5 of 82 (``benchmarks/profile_ppo.py``, docs/benchmarks.md, twentieth session). ``ones[1, B] @ grad_out`` is the same sum as one cuBLAS product, which
-streams the gradient once. The forward, the input and weight gradients and the parameters are those of
+took 13.5 of 82 (``benchmarks/profile_ppo.py``, docs/benchmarks.md, twentieth session). ``ones[1, B] @ grad_out``
+is the same sum as one cuBLAS product, which streams the gradient once (predicted faster; not yet measured). The forward, the input and weight gradients and the parameters are those of
 ``nn.Linear``; outside autograd (``no_grad``, inference, tracing, ONNX export) the layer is ``F.linear`` exactly.
 """
 
