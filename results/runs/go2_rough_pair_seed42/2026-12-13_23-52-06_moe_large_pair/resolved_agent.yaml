@@ -86,7 +86,7 @@ actor:
     - 5
     - 9
   class_to_expert: null
-  routing: scheduled
+  routing: label
   routing_schedule:
   - 600
   - 900
@@ -100,7 +100,7 @@ actor:
   - 0
   - 3
   train_dispatch: dense
-  inference_dispatch: sparse
+  inference_dispatch: dense
   expert_group: expert
   fault_class_group: fault_class
   estimator_cfg:
@@ -133,6 +133,6 @@ critic:
   obs_normalization: false
   expert_group: expert
   train_dispatch: dense
-  inference_dispatch: sparse
+  inference_dispatch: dense
 seed: 42
 run_name: 2026-12-13_23-52-06_moe_large_pair

@@ -381,7 +381,7 @@ sim:
   decimation: 4
   nconmax: 48
   njmax: 512
-  solver_iterations: 10
+  solver_iterations: 6
   ls_iterations: 20
   ccd_iterations: 35
   cone: pyramidal
