@@ -5,6 +5,7 @@ import json
 import lzma
 from pathlib import Path
 
+import pytest
 import yaml
 from torch.utils.tensorboard import SummaryWriter
 
@@ -77,3 +78,14 @@ def test_plot_curves_per_mode(tmp_path):
     out = tmp_path / "curves.png"
     pc.main([str(run), "--out", str(out)])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_curves_labels_name_runs_of_one_agent(tmp_path, monkeypatch):
+    pc = _plot_curves_module()
+    run = _fake_run(tmp_path)
+    seen = []
+    monkeypatch.setattr(pc.plt.Axes, "plot", lambda self, *a, label=None, **k: seen.append(label), raising=True)
+    pc.plot([str(run), str(run)], str(tmp_path / "c.png"), "env_steps", 1, ["base", "fast"])
+    assert set(seen) == {"base", "fast"}
+    with pytest.raises(SystemExit, match="1 labels for 2 runs"):
+        pc.plot([str(run), str(run)], str(tmp_path / "c.png"), "env_steps", 1, ["base"])

@@ -1,6 +1,7 @@
 """Training curves of faultloco-train runs, per fault mode, on one figure (issue 7: MoE against MLP over training):
 
     python results/scripts/plot_curves.py RUN [RUN ...] --out curves.png [--x env_steps|seconds] [--smooth 10]
+        [--labels A B ...]
 
 Rows: mean episode reward, survival and No-fail-style RMS velocity error of each fault mode (the
 ``Train/*_by_fault/*`` statistics faultloco-train logs: the last 100 finished episodes of each mode, under the
@@ -66,9 +67,13 @@ def run_curves(run: str, x_axis: str) -> tuple[str, dict[str, dict[str, tuple[li
     return str(meta.get("agent", os.path.basename(run.rstrip("/")))), curves
 
 
-def plot(runs: list[str], out: str, x_axis: str, window: int) -> list[str]:
-    """Write the figure; returns the fault modes plotted (columns)."""
+def plot(runs: list[str], out: str, x_axis: str, window: int, labels: list[str] | None = None) -> list[str]:
+    """Write the figure; returns the fault modes plotted (columns). ``labels`` replace the agents' names."""
+    if labels is not None and len(labels) != len(runs):
+        raise SystemExit(f"--labels: {len(labels)} labels for {len(runs)} runs")
     data = [run_curves(r, x_axis) for r in runs]
+    if labels is not None:
+        data = [(label, curves) for label, (_, curves) in zip(labels, data)]
     modes: list[str] = []
     for _, curves in data:
         for row, _ in ROWS:
@@ -103,10 +108,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default="curves.png")
     p.add_argument("--x", choices=["env_steps", "seconds"], default="env_steps")
     p.add_argument("--smooth", type=int, default=10, help="moving-average window, in logged iterations")
+    p.add_argument("--labels", nargs="+", help="one legend label per run (default: each run's agent)")
     args = p.parse_args(argv)
     if args.smooth < 1:
         p.error("--smooth must be >= 1")
-    modes = plot(args.runs, args.out, args.x, args.smooth)
+    modes = plot(args.runs, args.out, args.x, args.smooth, args.labels)
     print(f"wrote {args.out}: {len(args.runs)} runs x {len(modes)} modes ({', '.join(modes)})")
 
 
