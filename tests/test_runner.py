@@ -21,7 +21,8 @@ try:
 except ImportError:
     from toy_env import ToyFaultEnv, small_train_cfg
 
-AGENT_CONFIGS = ["moe_large", "moe_medium", "moe_small", "mlp_large", "mlp_medium", "mlp_small", "gated_moe_large"]
+AGENT_CONFIGS = ["moe_large", "moe_medium", "moe_small", "mlp_large", "mlp_medium", "mlp_small", "gated_moe_large",
+                 "moe_large_fast"]
 
 
 def flat_params(module: torch.nn.Module) -> torch.Tensor:
@@ -179,6 +180,16 @@ def test_shipped_agent_configs_train(name: str) -> None:
     runner.learn(num_learning_iterations=1)
     assert all(math.isfinite(v) for v in losses[0].values())
     assert not glob.glob("model_*.pt")
+
+
+def test_the_fast_preset_is_moe_large_with_only_the_three_update_settings_changed() -> None:
+    """moe_large_fast must stay checkpoint-compatible with moe_large: same model, only update numerics differ."""
+    base, fast = load_agent_cfg("moe_large"), load_agent_cfg("moe_large_fast")
+    changed = {k for k in base["algorithm"] if base["algorithm"][k] != fast["algorithm"].get(k)}
+    assert changed == {"use_mixed_precision", "aux_batch_fraction", "matmul_bias_grad"}
+    assert fast["algorithm"]["aux_batch_fraction"] == 0.125
+    fast["algorithm"] = base["algorithm"]
+    assert fast == base
 
 
 def test_fault_logger_bins_episodes_like_rsl_rl_without_per_step_transfers(tmp_path) -> None:  # noqa: ANN001

@@ -34,7 +34,7 @@ algorithm:
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
   matmul_precision: high   # TF32 tensor cores for float32 matmuls on CUDA (docs/benchmarks.md)
-  matmul_bias_grad: false  # bias gradients as one matmul instead of a column sum (same values; docs/benchmarks.md)
+  matmul_bias_grad: false  # bias gradients as one matmul instead of a column sum (the same sum, faster on a GPU; docs/benchmarks.md)
   symmetry_cfg: null       # rsl-rl's mirror augmentation / loss; faultloco.envs.symmetry:mirror_augmentation (docs/usage.md)
 actor:
   class_name: faultloco.modules:MoEActor

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import os
 import statistics
 import time
 
@@ -24,21 +25,14 @@ from tensordict import TensorDict
 
 from rsl_rl.utils import resolve_callable
 
+from faultloco.config import load_named, load_yaml
+
 __all__ = ["benchmark_ppo_update", "filled_ppo", "load_agent_cfg", "synthetic_obs", "time_cuda_step"]
 
 
 def load_agent_cfg(name: str) -> dict:
-    """Load ``configs/agents/<name>.yaml`` (or a path) as a plain dict."""
-    import os
-
-    import yaml
-
-    path = name
-    if not os.path.exists(path):
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        path = os.path.join(root, "configs", "agents", name if name.endswith(".yaml") else name + ".yaml")
-    with open(path) as f:
-        return yaml.safe_load(f)
+    """Load ``configs/agents/<name>.yaml`` (or a path) as a plain dict, its ``inherit`` chain resolved."""
+    return load_yaml(name) if os.path.exists(name) else load_named("agent", name.removesuffix(".yaml"))
 
 
 def synthetic_obs(

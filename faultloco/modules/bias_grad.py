@@ -4,8 +4,11 @@ autograd takes ``nn.Linear``'s bias gradient as ``grad_out.sum(0)``. Over a PPO 
 H100 that reduction ran at about 81 µs per call, about a fifth of the memory bandwidth: 17 such sums per MoE Large
 mini-batch step (16 of them bias gradients) took 27.6 ms of its update's 164 ms of kernel time, the MLP Large's 8
 took 13.5 of 82 (``benchmarks/profile_ppo.py``, docs/benchmarks.md, twentieth session). ``ones[1, B] @ grad_out``
-is the same sum as one cuBLAS product, which streams the gradient once (predicted faster; not yet measured). The forward, the input and weight gradients and the parameters are those of
-``nn.Linear``; outside autograd (``no_grad``, inference, tracing, ONNX export) the layer is ``F.linear`` exactly.
+is the same sum as one cuBLAS product, which streams the gradient once: on the H100 the column sums fell from
+32.8 to 5.7 ms per MoE Large update and the captured update from 172 to 153 ms (twenty-first session). With TF32
+on, the product rounds its inputs to TF32 as every weight gradient already is. The forward, the input and weight
+gradients and the parameters are those of ``nn.Linear``; outside autograd (``no_grad``, inference, tracing, ONNX
+export) the layer is ``F.linear`` exactly.
 """
 
 from __future__ import annotations

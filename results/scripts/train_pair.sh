@@ -5,6 +5,7 @@
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
 #   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
+#   TASK=go2_rough_release SOLO=1 ... bash results/scripts/train_pair.sh      # new runs on another task (default go2_rough)
 #   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them one at a time, B up to A's count
 #   MOE_OVERRIDES="agent.actor.routing=scheduled ..." ...                       # extra overrides for the MoE runs only
 #                                                                              # (MLP_OVERRIDES likewise for the MLP runs)
@@ -22,6 +23,7 @@ OUT=${OUT:-/tmp/out}
 MINUTES=${MINUTES:-8}
 NUM_ENVS=${NUM_ENVS:-8192}
 AGENTS=${AGENTS:-"moe_large mlp_large"}
+TASK=${TASK:-go2_rough}  # new runs only: a resumed run keeps its own task
 MAX_ITERATIONS=${MAX_ITERATIONS:-20000}
 RUNS=${RUNS_DIR:-/tmp/runs}
 mkdir -p "$OUT" "$RUNS"
@@ -77,13 +79,13 @@ if [[ -n ${RESUME:-} ]]; then
 else
   for agent in $AGENTS; do
     read -ra extra <<<"$(overrides_for "$agent")"
-    python -m faultloco.cli.train --task go2_rough --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations "$MAX_ITERATIONS" \
+    python -m faultloco.cli.train --task "$TASK" --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations "$MAX_ITERATIONS" \
       --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
       "agent.algorithm.cuda_graph_update=$PPO_GRAPH" "${extra[@]}" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
     if [[ -n ${SOLO:-} ]]; then  # wait for it, then give the next agent the same number of iterations
       wait "$!"; echo "train $agent: rc $?"; pids=()
-      last=$(latest_iteration "$RUNS"/go2_rough/*_"$agent"_pair)
+      last=$(latest_iteration "$RUNS/$TASK"/*_"$agent"_pair)
       [[ -n $last ]] && MAX_ITERATIONS=$((last + 1))
       echo "next agents: --max-iterations $MAX_ITERATIONS"
     fi
