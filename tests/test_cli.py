@@ -572,6 +572,28 @@ def test_probe_solver_counts_iterations_and_predicts_the_slowest_world(runs, tmp
     assert probe.expected_max(counts, 2) == pytest.approx(1.75)
 
 
+def test_probe_hfield_pairs_counts_the_blocks_a_sphere_reaches(runs, monkeypatch):
+    """results/scripts/probe_hfield_pairs.py: per-block tops include the shared edge samples; a sphere forms a
+    pair with each block under it whose top it reaches (one, two across an edge, none high above flat ground);
+    a plane terrain is refused by name."""
+    probe = _load_script("probe_hfield_pairs", monkeypatch)
+    heights = torch.zeros(5, 9, dtype=torch.float64)  # two 4-cell blocks in x, one in y; 1 m cells
+    heights[2, 6] = 1.0  # a peak inside the second block
+    tops = probe.block_tops(heights, 4)
+    assert tops.tolist() == [[0.0, 1.0]]
+    heights[2, 4] = 0.5  # on the shared edge: both blocks hold that sample
+    assert probe.block_tops(heights, 4).tolist() == [[0.5, 1.0]]
+    tops = tops.float()
+    pos = torch.tensor([[1.0, 2.0, 0.01],    # on the flat block: 1
+                        [1.0, 2.0, 0.50],    # high above the flat block: 0
+                        [3.98, 2.0, 0.01],   # across the edge at ground level: 2
+                        [6.0, 2.0, 0.80]])   # over the peak's block, below its top: 1
+    reach = torch.full((4,), 0.05)
+    assert probe.tile_pairs(pos, reach, tops, 0.0, 0.0, 4.0).tolist() == [1, 0, 2, 1]
+    with pytest.raises(SystemExit, match="not a heightfield"):
+        probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "1"])
+
+
 def test_probe_env_spreads_the_fault_sets_modes_over_the_robots(runs, monkeypatch):
     """results/scripts/probe_common.py: robot n runs mode n % M (the thirteenth and fourteenth sessions' probes ran
     every robot healthy because no mode was assigned)."""
