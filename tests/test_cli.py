@@ -583,6 +583,7 @@ def test_probe_hfield_pairs_counts_the_blocks_a_sphere_reaches(runs, monkeypatch
     assert tops.tolist() == [[0.0, 1.0]]
     heights[2, 4] = 0.5  # on the shared edge: both blocks hold that sample
     assert probe.block_tops(heights, 4).tolist() == [[0.5, 1.0]]
+    assert probe.block_tops(heights, 3).tolist() == [[0.0, 1.0, 1.0], [0.0, 0.0, 0.0]]  # short last blocks
     tops = tops.float()
     pos = torch.tensor([[1.0, 2.0, 0.01],    # on the flat block: 1
                         [1.0, 2.0, 0.50],    # high above the flat block: 0
@@ -592,6 +593,8 @@ def test_probe_hfield_pairs_counts_the_blocks_a_sphere_reaches(runs, monkeypatch
     assert probe.tile_pairs(pos, reach, tops, 0.0, 0.0, 4.0).tolist() == [1, 0, 2, 1]
     with pytest.raises(SystemExit, match="not a heightfield"):
         probe.main(["--run", str(runs["mlp"]), "--num-envs", "4", "--steps", "1"])
+    with pytest.raises(SystemExit, match="must be >= 1"):
+        probe.main(["--run", str(runs["mlp"]), "--block-tiles", "0"])
 
 
 def test_probe_env_spreads_the_fault_sets_modes_over_the_robots(runs, monkeypatch):
