@@ -42,6 +42,12 @@ for it in 10 4; do
   step "env_graph_iter$it" 120 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
     --warmup 20 --out "$OUT/env_graph_iter$it.json" env.cuda_graph=true "sim.solver_iterations=$it"
 done
+# the same surface in one heightfield per block of K x K tiles (terrain.hfield_block_tiles): fewer sphere pairs
+# for the heightfield kernel, more for the broadphase (docs/benchmarks.md "Twenty-first session")
+for k in 1 3; do
+  step "env_graph_blocks$k" 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 \
+    --warmup 20 --out "$OUT/env_graph_blocks$k.json" env.cuda_graph=true "terrain.hfield_block_tiles=$k"
+done
 step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_eager.json" env.cuda_graph=false
 for n in 4096 16384; do  # device time per phase of the eager step (what each phase costs once captured)

@@ -351,3 +351,23 @@ def test_robots_spawn_at_their_tile_centre(rough_env):
     origin = env.terrain.tile_origins_t[env.curriculum.levels, env.curriculum.cols][:, :2]
     torch.testing.assert_close(env.sim.qpos[:, :2], origin)
     torch.testing.assert_close(env.spawn_xy, origin)
+
+
+def test_heightfield_blocks_pass_fewer_pairs_and_leave_the_physics_alone():
+    """terrain.hfield_block_tiles=1: MuJoCo-Warp's broadphase passes only the spheres that can reach the blocks
+    under them (a standing robot's feet, not its body), and robots standing away from the seams move exactly as
+    on the one heightfield."""
+    import warp as wp
+
+    cfg = {**STIFF, **SMALL_ROUGH}
+    one, blocks = (make_env("go2_rough", 3, "cpu", **cfg, **{"terrain.hfield_block_tiles": k}) for k in (0, 1))
+    assert blocks.sim.mjm.nhfield == 12 and one.sim.mjm.nhfield == 1
+    for env in (one, blocks):
+        env.reset()
+        _stand(env, seconds=0.5)
+    pairs = {name: int(wp.to_torch(env.sim.data.ncollision)[0]) / env.num_envs
+             for name, env in (("one", one), ("blocks", blocks))}
+    # the small terrain's one heightfield reaches 0.1 m (its box grid), so it passes the knees too; the blocks
+    # under the robots pass only what reaches their own tops (at least a standing robot's four feet)
+    assert 4 <= pairs["blocks"] < pairs["one"], pairs
+    assert torch.allclose(one.sim.qpos, blocks.sim.qpos, atol=1e-4), (one.sim.qpos - blocks.sim.qpos).abs().max()

@@ -171,6 +171,45 @@ def test_height_at_matches_mujoco_on_rough_and_triangle_orientation(small):
     assert alt.max() > 4e-3
 
 
+def test_heightfield_blocks_hold_the_same_surface_with_tight_boxes(small):
+    """hfield_block_tiles=1: one heightfield per 40-cell block; every vertex is in some block at its height, and
+    each block's geom box reaches its own highest sample, not the terrain's."""
+    t = Terrain({**SMALL, "hfield_block_tiles": 1})
+    assert np.array_equal(t.heights, small.heights)  # the torch lookup does not change
+    spec = mujoco.MjSpec()
+    assert t.add_to_spec(spec) is t.geoms[0]
+    m = spec.compile()
+    assert m.ngeom == m.nhfield == len(t.geoms) == 3 * 4  # 100 x 140 cells in blocks of 40 (last ones shorter)
+    covered = np.zeros(t.heights.shape, dtype=bool)
+    tops = []
+    for g in range(m.ngeom):
+        k = m.geom_dataid[g]
+        nrow, ncol, adr = m.hfield_nrow[k], m.hfield_ncol[k], m.hfield_adr[k]
+        surface = m.hfield_data[adr : adr + nrow * ncol].reshape(nrow, ncol).astype(np.float64) * m.hfield_size[k, 2]
+        surface += m.geom_pos[g, 2]
+        j0 = int(round((m.geom_pos[g, 0] - m.hfield_size[k, 0] - t.x0) / t.h))
+        i0 = int(round((m.geom_pos[g, 1] - m.hfield_size[k, 1] - t.y0) / t.h))
+        assert np.allclose(surface, t.heights[i0 : i0 + nrow, j0 : j0 + ncol], atol=1e-6)
+        covered[i0 : i0 + nrow, j0 : j0 + ncol] = True
+        top = m.geom_pos[g, 2] + m.hfield_size[k, 2]
+        assert -1e-6 <= top - surface.max() <= 1e-3 + 1e-6  # a flat block's box is 1 mm tall
+        tops.append(top)
+    assert covered.all() and max(tops) - min(tops) > 0.1  # the boxes differ: that is the point
+    with pytest.raises(ValueError, match="hfield_block_tiles"):
+        TerrainCfg.from_dict({"hfield_block_tiles": -1})
+
+
+def test_spheres_settle_on_block_seams_at_the_surface_height():
+    """Contacts across a block seam (an edge and a corner of four blocks, on slopes and stairs) sit on the same
+    surface as with one heightfield."""
+    t = Terrain({**SMALL, "hfield_block_tiles": 1})
+    seam_x, seam_y = t.x0 + 40 * t.h, t.y0 + 40 * t.h  # first block edges, inside the first row of tiles
+    pts = [np.array([seam_x, y]) for y in np.linspace(t.y0 + 2.0, t.y0 + 13.0, 6)]
+    pts += [np.array([seam_x + 0.01, seam_y - 0.01]), np.array([seam_x - 0.3, seam_y + 0.015])]
+    pos = _drop_spheres(t, pts)
+    _check_contacts(t, pos)
+
+
 def test_plane_kind():
     t = Terrain({"kind": "plane", "num_rows": 2, "num_cols": 2, "tile_size": 4.0, "border_width": 1.0})
     xy = torch.randn(5, 7, 2) * 10

@@ -43,15 +43,16 @@ class World:
         mujoco.mj_forward(m, d)
 
 
-def _decorate(spec: mujoco.MjSpec, ground: mujoco.MjsGeom) -> None:
+def _decorate(spec: mujoco.MjSpec, grounds: list[mujoco.MjsGeom]) -> None:
     """Visual only (no physics change): a checker floor to see the robot move, a light, a brighter headlight."""
     tex = spec.add_texture(name="s2s_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
                            rgb1=[0.32, 0.36, 0.42], rgb2=[0.22, 0.25, 0.3])
     mat = spec.add_material(name="s2s_grid", texrepeat=[1, 1], texuniform=True)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-    ground.material = mat.name
-    ground.rgba = [1, 1, 1, 1]
+    for ground in grounds:  # one geom, or one per heightfield block
+        ground.material = mat.name
+        ground.rgba = [1, 1, 1, 1]
     spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                              diffuse=[0.6, 0.6, 0.6], castshadow=False)  # shadows are slow in software GL
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
@@ -73,8 +74,8 @@ def build_world(task_cfg: dict, sim_dt: float, terrain: str = "plane", tile: tup
     tcfg.setdefault("seed", int(task_cfg.get("env", {}).get("seed", 42)))
     ter = Terrain(TerrainCfg.from_dict(tcfg))
     spec = load_go2_spec()
-    ground = ter.add_to_spec(spec)
-    _decorate(spec, ground)
+    ter.add_to_spec(spec)
+    _decorate(spec, ter.geoms)
     model = spec.compile()
     sim = task_cfg.get("sim", {})
     model.opt.timestep = float(sim_dt)

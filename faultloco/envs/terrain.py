@@ -32,6 +32,9 @@ Why one heightfield
     stair edge (or a grid-cell edge) becomes a short ramp one cell (``horizontal_scale``) wide. At 0.1 m
     cells and <= 0.10 m risers that is a 45 degree (or gentler) ramp; the foot still has to lift. Box edges
     of the random grid that do not fall on a vertex are moved to the next vertex.
+    The one geom's box reaches the tallest tile, so every robot sphere is a broadphase pair at every substep.
+    ``hfield_block_tiles`` K > 0 cuts the same surface into one heightfield per block of K x K tiles, each
+    boxed by its own highest sample (a what-if for speed: :meth:`Terrain.add_to_spec`).
 
 MuJoCo heightfield conventions used here (and why ``heights`` match MuJoCo exactly)
     ``nrow`` samples run along y, ``ncol`` along x; sample (r, c) sits at
@@ -148,12 +151,16 @@ class TerrainCfg:
     friction: float = 1.0  # sliding friction of the ground (torsion/rolling: MuJoCo defaults)
     difficulty_range: tuple[float, float] = (0.0, 1.0)
     seed: int = 0
+    hfield_block_tiles: int = 0  # 0: one heightfield; K: one per block of K x K tiles (tighter broadphase boxes)
     sub_terrains: dict[str, dict[str, Any]] = field(default_factory=lambda: copy.deepcopy(DEFAULT_SUB_TERRAINS))
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
             raise ValueError(f"terrain.kind: unknown kind {self.kind!r} (one of {_KINDS})")
         self.num_rows, self.num_cols, self.seed = int(self.num_rows), int(self.num_cols), int(self.seed)
+        self.hfield_block_tiles = int(self.hfield_block_tiles)
+        if self.hfield_block_tiles < 0:
+            raise ValueError("terrain.hfield_block_tiles must be >= 0 (0: one heightfield)")
         if self.num_rows < 1 or self.num_cols < 1:
             raise ValueError("terrain.num_rows and terrain.num_cols must be >= 1")
         for name in ("tile_size", "horizontal_scale", "base_depth"):
@@ -286,6 +293,19 @@ _GENERATORS = {
 }
 
 
+def _quantise(heights: np.ndarray, flat_scale: float) -> tuple[np.ndarray, float, float]:
+    """(data, geom_z, size[2]) of a MuJoCo heightfield holding ``heights``: float32 data normalised to [0, 1]
+    (min 0 and max 1 exactly, so the compiler's own normalisation is an identity), surface = geom_z + data *
+    size[2] in double. geom_z is chosen so that height 0 survives the round trip exactly (flat ground is exactly
+    0). A flat grid gets size[2] = ``flat_scale``, the height of its geom's bounding box."""
+    hmin, hmax = float(heights.min()), float(heights.max())
+    zscale = hmax - hmin if hmax - hmin > 1e-9 else flat_scale
+    data = ((heights - hmin) / zscale).astype(np.float32)
+    zero_level = np.float32((0.0 - hmin) / zscale) if hmin <= 0.0 <= hmax else np.float32(0.0)
+    z = hmin if zero_level == 0 else -(float(zero_level) * zscale)
+    return data, z, zscale
+
+
 def _allocate_columns(proportions: np.ndarray, num_cols: int) -> np.ndarray:
     """Column j gets the first sub-terrain whose cumulative proportion exceeds j/num_cols (IsaacLab rule)."""
     cum = np.cumsum(proportions / proportions.sum())
@@ -362,14 +382,8 @@ class Terrain:
                 iy0 = n_border + c * n_tile
                 heights[iy0 : iy0 + n_tile + 1, ix0 : ix0 + n_tile + 1] = tile_h
 
-        # Quantise exactly as MuJoCo will see it: float32 data normalised to [0, 1] (min 0 and max 1 exactly,
-        # so the compiler's own normalisation is an identity), surface = geom_z + data * size[2] in double.
-        # geom_z is chosen so that height 0 survives the round trip exactly (flat ground is exactly 0).
-        hmin, hmax = float(heights.min()), float(heights.max())
-        self.hfield_zscale = hmax - hmin if hmax - hmin > 1e-9 else 1.0
-        self._hfield_data = ((heights - hmin) / self.hfield_zscale).astype(np.float32)
-        zero_level = np.float32((0.0 - hmin) / self.hfield_zscale) if hmin <= 0.0 <= hmax else np.float32(0.0)
-        self.hfield_z = hmin if zero_level == 0 else -(float(zero_level) * self.hfield_zscale)
+        # Quantise exactly as MuJoCo will see it (``_quantise``): ``heights`` is the surface MuJoCo collides with.
+        self._hfield_data, self.hfield_z, self.hfield_zscale = _quantise(heights, flat_scale=1.0)
         self.heights = (self._hfield_data.astype(np.float64) * self.hfield_zscale + self.hfield_z).astype(np.float32)
         if cfg.kind == "plane":
             self.heights[:] = 0.0
@@ -447,31 +461,46 @@ class Terrain:
 
     # ------------------------------------------------------------------------------------------------------
     def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain") -> mujoco.MjsGeom:
-        """Add the ground to ``spec``: one heightfield asset + geom named ``name``, or a plane.
+        """Add the ground to ``spec``: one heightfield asset + geom named ``name``, or a plane; returns the geom.
 
-        The geom has friction (cfg.friction, 0.005, 0.0001), condim 3, contype = conaffinity = 1 (robot
+        With ``hfield_block_tiles`` K > 0 the grid goes in as one heightfield per block of K x K tiles (the
+        border in blocks of the same size, the last ones shorter), named ``name_<i>_<j>``; neighbours share their
+        edge samples, so the surface is the same (to float32 rounding of each block's own scale, under 1e-6 m).
+        Each block's geom box reaches only its own highest sample, so MuJoCo-Warp's broadphase passes a robot
+        sphere only to the blocks under it that it can touch, not the whole terrain's (docs/benchmarks.md,
+        "Twenty-first session"). ``geoms`` lists every geom added; the first is returned.
+
+        Each geom has friction (cfg.friction, 0.005, 0.0001), condim 3, contype = conaffinity = 1 (robot
         colliders have contype 1 / conaffinity 0, so they touch it but not each other), group 0.
         """
         friction = [float(self.cfg.friction), 0.005, 0.0001]
-        common = dict(name=name, friction=friction, condim=3, contype=1, conaffinity=1, group=0)
+        common = dict(friction=friction, condim=3, contype=1, conaffinity=1, group=0)
         if self.kind == "plane":
-            return spec.worldbody.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], rgba=[0.5, 0.55, 0.6, 1.0], **common
-            )
-        spec.add_hfield(
-            name=name,
-            nrow=self.ny,
-            ncol=self.nx,
-            size=[0.5 * self.size_x, 0.5 * self.size_y, self.hfield_zscale, float(self.cfg.base_depth)],
-            userdata=self._hfield_data.reshape(-1),
-        )
-        return spec.worldbody.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_HFIELD,
-            hfieldname=name,
-            pos=[self.x0 + 0.5 * self.size_x, self.y0 + 0.5 * self.size_y, self.hfield_z],
-            rgba=[0.45, 0.5, 0.55, 1.0],
-            **common,
-        )
+            self.geoms = [spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], name=name,
+                                                  rgba=[0.5, 0.55, 0.6, 1.0], **common)]
+            return self.geoms[0]
+        if self.cfg.hfield_block_tiles == 0:
+            blocks = [(name, slice(0, self.ny), slice(0, self.nx), self._hfield_data, self.hfield_z, self.hfield_zscale)]
+        else:
+            n = self.cfg.hfield_block_tiles * int(round(self.tile_size / self.h))
+            blocks = []
+            for i in range(-(-(self.ny - 1) // n)):
+                for j in range(-(-(self.nx - 1) // n)):
+                    rows, cols = slice(i * n, min((i + 1) * n, self.ny - 1) + 1), slice(j * n, min((j + 1) * n, self.nx - 1) + 1)
+                    data, z, zscale = _quantise(self.heights[rows, cols].astype(np.float64), flat_scale=1e-3)
+                    blocks.append((f"{name}_{i}_{j}", rows, cols, data, z, zscale))
+        self.geoms = []
+        for geom_name, rows, cols, data, z, zscale in blocks:
+            nrow, ncol = data.shape
+            sx, sy = 0.5 * (ncol - 1) * self.h, 0.5 * (nrow - 1) * self.h
+            spec.add_hfield(name=geom_name, nrow=nrow, ncol=ncol, size=[sx, sy, zscale, float(self.cfg.base_depth)],
+                            userdata=data.reshape(-1))
+            x = self.x0 + cols.start * self.h + sx
+            y = self.y0 + rows.start * self.h + sy
+            self.geoms.append(spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=geom_name,
+                                                      name=geom_name, pos=[x, y, z], rgba=[0.45, 0.5, 0.55, 1.0],
+                                                      **common))
+        return self.geoms[0]
 
     # ------------------------------------------------------------------------------------------------------
     def tile_of(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

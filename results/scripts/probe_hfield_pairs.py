@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     mjm, terrain = env.sim.mjm, env.terrain
     hf = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
     if hf < 0 or mjm.geom_type[hf] != mujoco.mjtGeom.mjGEOM_HFIELD:
-        raise SystemExit("probe_hfield_pairs.py: the task's terrain is not a heightfield")
+        raise SystemExit("probe_hfield_pairs.py: the task's terrain is not a heightfield named 'terrain' "
+                         "(a plane, or already cut into blocks by terrain.hfield_block_tiles)")
     touches = [g for g in range(mjm.ngeom) if g != hf and mjm.geom_bodyid[g] != 0
                and ((mjm.geom_contype[g] & mjm.geom_conaffinity[hf]) or (mjm.geom_contype[hf] & mjm.geom_conaffinity[g]))]
     if any(mjm.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE for g in touches):
