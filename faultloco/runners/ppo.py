@@ -85,8 +85,8 @@ class FaultPPO(PPO):
             process's setting as it is (an embedding project's own choice).
         matmul_bias_grad: take every ``nn.Linear`` bias gradient of actor and critic as one matrix product
             instead of autograd's column sum (:mod:`faultloco.modules.bias_grad`): the same gradient, to the
-            matmul precision, predicted faster on CUDA (docs/benchmarks.md). Parameters and checkpoints are
-            unchanged.
+            matmul precision; on an H100 the MoE Large's captured update fell from 172 to 153 ms
+            (docs/benchmarks.md). Parameters and checkpoints are unchanged.
         aux_batch_fraction: share of each mini-batch the aux losses see, in (0, 1]. The mini-batches are
             random permutations of the rollout, so their leading samples are a uniform subsample: a view, no
             gather. The MoE's estimator and classifier get no gradient from PPO (the actor sees their outputs

@@ -62,13 +62,19 @@ def probe_env(args: argparse.Namespace):
     return env, assign_modes(env, list(env.fault_class_names))
 
 
-def probe_policy(env, args: argparse.Namespace):
-    """The run's inference policy (its checkpoint loaded) on ``env``."""
+def probe_policy(env, args: argparse.Namespace, oracle_inputs: bool = False):
+    """The run's inference policy (its checkpoint loaded) on ``env``; ``oracle_inputs``: a MoE routed by the
+    fault label and fed the true velocity (the paper's inputs), so the probe sees the policy, not its estimators."""
     run = args.run_info
     runner = FaultLocoRunner(env, run.inference_agent_cfg(), log_dir=None, device=args.device)
     load_policy_checkpoint(runner, find_checkpoint(run.path, args.checkpoint), critic=False, optimizer=False,
                            env_state=False)
-    return runner.get_inference_policy(args.device)
+    policy = runner.get_inference_policy(args.device)
+    if oracle_inputs:
+        for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
+            if hasattr(policy, name):
+                setattr(policy, name, value)
+    return policy
 
 
 def write_probe_result(args: argparse.Namespace, result: dict) -> None:

@@ -68,10 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(k < 1 for k in args.block_tiles):
         raise SystemExit("--block-tiles: each K must be >= 1")
     env, _ = probe_env(args)
-    policy = probe_policy(env, args)
-    for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
-        if hasattr(policy, name):
-            setattr(policy, name, value)
+    policy = probe_policy(env, args, oracle_inputs=True)
     mjm, terrain = env.sim.mjm, env.terrain
     hf = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
     if hf < 0 or mjm.geom_type[hf] != mujoco.mjtGeom.mjGEOM_HFIELD:

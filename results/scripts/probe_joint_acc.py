@@ -18,10 +18,7 @@ from probe_common import parse_probe_args, probe_env, probe_policy, write_probe_
 def main(argv: list[str] | None = None) -> int:
     args = parse_probe_args(__doc__, argv, num_envs=64, steps=300)
     env, _ = probe_env(args)
-    policy = probe_policy(env, args)
-    for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
-        if hasattr(policy, name):
-            setattr(policy, name, value)
+    policy = probe_policy(env, args, oracle_inputs=True)
 
     obs, prev = env.get_observations(), env.state.joint_vel.clone()
     since_reset = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)

@@ -37,10 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_probe_args(__doc__, argv, num_envs=256, steps=200, add_args=add_args)
     env, _ = probe_env(args)
     if args.actions == "policy":
-        policy = probe_policy(env, args)
-        for name, value in (("eval_routing", "label"), ("eval_velocity_input", "true")):
-            if hasattr(policy, name):
-                setattr(policy, name, value)
+        policy = probe_policy(env, args, oracle_inputs=True)
     else:
         gen = torch.Generator(device=env.device).manual_seed(args.seed)
 
