@@ -22,6 +22,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile, record_function
 
 from faultloco.cli.common import write_json
+from faultloco.config import parse_override
 from faultloco.envs import make_env
 
 from op_count import PHASES, wrap_phases  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
@@ -37,9 +38,11 @@ def main() -> None:
     p.add_argument("--device", default="cuda")
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--out", default=None)
+    p.add_argument("overrides", nargs="*", help="task overrides, e.g. terrain.hfield_block_tiles=3")
     args = p.parse_args()
     cuda = args.device.startswith("cuda")
-    env = make_env(args.task, args.num_envs, args.device, **{"env.cuda_graph": False})
+    overrides = {".".join(k): v for k, v in map(parse_override, args.overrides)}
+    env = make_env(args.task, args.num_envs, args.device, **{**overrides, "env.cuda_graph": False})
     gen = torch.Generator(device=args.device).manual_seed(0)
     actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, device=args.device, generator=gen)  # noqa: E731
     for _ in range(5):

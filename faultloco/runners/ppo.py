@@ -126,6 +126,7 @@ class FaultPPO(PPO):
             self._check_capturable()
         self._rebuild_optimizer(capturable=self.cuda_graph_update)
         self._graph, self._graph_warmup = None, 3
+        self._capture_stream = None  # one side stream for the warm-up and the capture (see _captured_step)
         self.aux_loss_coefs = {k: float(v) for k, v in (aux_loss_coefs or {}).items()}
         self.log_aux_metrics = log_aux_metrics
         self.aux_batch_fraction = float(aux_batch_fraction)
@@ -495,14 +496,18 @@ class FaultPPO(PPO):
         """Replay one captured mini-batch step on static copies of the batch (captured on first use).
 
         The first mini-batches run eagerly on a side stream (warm-up, as torch.cuda.graphs requires); the next is
-        copied into static buffers and captured, and every later one is copied in and replayed. A failed capture
-        raises (it leaves the CUDA RNG mid-capture, so falling back to eager in the same process does not work:
-        seen on an H200).
+        copied into static buffers and captured, and every later one is copied in and replayed. The warm-up and the
+        capture share one stream: autograd's gradient accumulators remember the stream they were made on, and a
+        fresh stream per warm-up made torch warn that they mismatch the capture's. A failed capture raises (it
+        leaves the CUDA RNG mid-capture, so falling back to eager in the same process does not work: seen on an
+        H200).
         """
         if self._graph is None:
+            if self._capture_stream is None:
+                self._capture_stream = torch.cuda.Stream(self.device)
+            side = self._capture_stream
             if self._graph_warmup > 0:
                 self._graph_warmup -= 1
-                side = torch.cuda.Stream(self.device)
                 side.wait_stream(torch.cuda.current_stream(self.device))
                 with torch.cuda.stream(side):
                     out = self._mini_batch_step(batch)
@@ -512,7 +517,7 @@ class FaultPPO(PPO):
             self.optimizer.zero_grad(set_to_none=True)
             graph = torch.cuda.CUDAGraph()
             try:
-                with torch.cuda.graph(graph):
+                with torch.cuda.graph(graph, stream=side):
                     self._static_out = self._mini_batch_step(self._static_batch)
             except RuntimeError as e:
                 raise RuntimeError(
