@@ -53,6 +53,10 @@ step env_eager 150 python -m faultloco.cli.bench --task go2_rough --num-envs 409
 for n in 4096 16384; do  # device time per phase of the eager step (what each phase costs once captured)
   step "profile_$n" 120 python benchmarks/profile_step.py --num-envs "$n" --steps 20 --out "$OUT/profile_$n.json"
 done
+# the same with one heightfield per block of 3 x 3 tiles: did the heightfield kernel's time fall with its pairs,
+# and the broadphase's rise? (docs/benchmarks.md "Twenty-second session": the bare physics did not move)
+step profile_16384_blocks3 120 python benchmarks/profile_step.py --num-envs 16384 --steps 20 --top 25 \
+  --out "$OUT/profile_16384_blocks3.json" terrain.hfield_block_tiles=3
 step ppo_sparse 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_sparse.json"
 # rollout act without the sparse dispatch's per-expert host syncs (all heads in two matmuls); compare with ppo_graph
@@ -87,6 +91,14 @@ step ppo_graph_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_roug
 step ppo_bf16_auxfrac_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16_auxfrac_matmulbias.json" algorithm.cuda_graph_update=true \
   algorithm.use_mixed_precision=true algorithm.aux_batch_fraction=0.125 algorithm.matmul_bias_grad=true
+# the mini-batch gathers inside the captured graph (algorithm.capture_gathers): compare with ppo_graph and
+# ppo_bf16_auxfrac_matmulbias (docs/benchmarks.md "Twenty-second session": predicted about 6 ms off)
+step ppo_graph_gathers 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_gathers.json" algorithm.cuda_graph_update=true \
+  algorithm.capture_gathers=true
+step ppo_fast_gathers 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large_fast \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_fast_gathers.json" algorithm.cuda_graph_update=true \
+  algorithm.capture_gathers=true
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)

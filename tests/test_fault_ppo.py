@@ -280,3 +280,57 @@ def test_aux_networks_keep_their_own_learning_rate_when_asked() -> None:
         shared.load(saved, None, strict=True)
     with pytest.raises(ValueError, match="aux_learning_rate must be positive"):
         build_and_update({**cfg, "algorithm": {**cfg["algorithm"], "aux_learning_rate": 0.0}}, do_update=False)
+
+
+def test_capture_gathers_needs_the_captured_update() -> None:
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"]["capture_gathers"] = True
+    with pytest.raises(ValueError, match="capture_gathers needs algorithm.cuda_graph_update=true"):
+        build_and_update(cfg, do_update=False)
+
+
+def _same_batch(a, b) -> None:
+    keys = list(a.observations.keys(include_nested=True, leaves_only=True))
+    assert keys == list(b.observations.keys(include_nested=True, leaves_only=True))
+    for k in keys:
+        assert torch.equal(a.observations[k], b.observations[k]), k
+    for k in ("actions", "values", "advantages", "returns", "old_actions_log_prob"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+    assert len(a.old_distribution_params) == len(b.old_distribution_params) > 0
+    for pa, pb in zip(a.old_distribution_params, b.old_distribution_params):
+        assert torch.equal(pa, pb)
+
+
+def test_captured_gathers_draw_rsl_rls_mini_batches() -> None:
+    """capture_gathers gathers inside the graph what rsl-rl's generator gathers outside it: same rows, same order."""
+    from faultloco.runners.ppo import _gather_batch
+
+    alg, _ = build_and_update(small_train_cfg("moe"), do_update=False)
+    alg.num_learning_epochs, alg.num_mini_batches = 2, 4
+    torch.manual_seed(7)
+    expected = list(alg.storage.mini_batch_generator(alg.num_mini_batches, alg.num_learning_epochs))
+    torch.manual_seed(7)
+    got = [_gather_batch(alg.rollout_sources(), idx) for idx in alg.mini_batch_indices()]
+    assert len(got) == len(expected) == 8
+    for a, b in zip(got, expected):
+        _same_batch(a, b)
+    assert not torch.equal(got[0].actions, got[1].actions)  # the slices differ
+
+
+def test_captured_sources_follow_a_replaced_buffer() -> None:
+    """rsl-rl assigns new advantages at every compute_returns; the captured sources must see the new values."""
+    from faultloco.runners.ppo import _refresh_moved
+
+    alg, _ = build_and_update(small_train_cfg("moe"), do_update=False)
+    captured = alg.rollout_sources()
+    kept = {k: captured.observations[k].data_ptr() for k in captured.observations.keys(True, True)}
+    old_ptr = captured.advantages.data_ptr()
+    with torch.inference_mode():
+        alg.storage.values.add_(0.5)  # a different rollout's values
+        alg.compute_returns(alg.storage.observations[-1])
+    assert alg.storage.advantages.data_ptr() != old_ptr  # rsl-rl's compute_returns replaced the buffer
+    assert not torch.equal(captured.advantages, alg.storage.advantages.flatten(0, 1))  # the graph would read stale ones
+    _refresh_moved(captured, alg.rollout_sources())
+    assert captured.advantages.data_ptr() == old_ptr  # the graph's buffer, now holding the new values
+    assert torch.equal(captured.advantages, alg.storage.advantages.flatten(0, 1))
+    assert {k: captured.observations[k].data_ptr() for k in kept} == kept

@@ -30,6 +30,8 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import torch
 import torch.nn as nn
 from tensordict import TensorDict
@@ -63,6 +65,7 @@ class FaultPPO(PPO):
         aux_loss_coefs: dict[str, float] | None = None,
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
+        capture_gathers: bool = False,
         matmul_precision: str | None = None,
         matmul_bias_grad: bool = False,
         aux_batch_fraction: float = 1.0,
@@ -79,6 +82,11 @@ class FaultPPO(PPO):
         log_aux_metrics: add ``actor.aux_metrics`` on the rollout to the loss dict.
         cuda_graph_update: capture one mini-batch step (forward, losses, backward, clipping, Adam) in a CUDA
             graph and replay it for the others (CUDA only; not with recurrent models, RND, symmetry, multi-GPU).
+        capture_gathers: with ``cuda_graph_update``, the mini-batch's row gathers from the rollout storage run
+            inside the graph too, through a static index tensor: each replay copies the 98,304 indices (at 16,384
+            envs x 24 steps, 4 mini-batches) instead of the whole gathered mini-batch, about 0.9 GB of traffic
+            per mini-batch. The mini-batches are the ones rsl-rl's ``mini_batch_generator`` draws (the same
+            permutation and slices). Predicted about 6 ms off the MoE Large's update; not yet measured.
         matmul_precision: torch's float32 matmul precision, set for the whole process
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
@@ -124,9 +132,14 @@ class FaultPPO(PPO):
         self.cuda_graph_update = bool(cuda_graph_update)
         if self.cuda_graph_update:
             self._check_capturable()
+        self.capture_gathers = bool(capture_gathers)
+        if self.capture_gathers and not self.cuda_graph_update:
+            raise ValueError("algorithm.capture_gathers needs algorithm.cuda_graph_update=true (it captures the "
+                             "mini-batch gathers into the update's CUDA graph)")
         self._rebuild_optimizer(capturable=self.cuda_graph_update)
         self._graph, self._graph_warmup = None, 3
         self._capture_stream = None  # one side stream for the warm-up and the capture (see _captured_step)
+        self._static_idx, self._static_sources = None, None  # capture_gathers: the graph's index and sources
         self.aux_loss_coefs = {k: float(v) for k, v in (aux_loss_coefs or {}).items()}
         self.log_aux_metrics = log_aux_metrics
         self.aux_batch_fraction = float(aux_batch_fraction)
@@ -530,6 +543,62 @@ class FaultPPO(PPO):
         self._graph.replay()
         return {k: v.clone() for k, v in self._static_out.items()}
 
+    def mini_batch_indices(self) -> Iterator[torch.Tensor]:
+        """The rollout rows of each mini-batch, as rsl-rl's ``mini_batch_generator`` draws them: one permutation
+        of the flattened rollout for all epochs, cut into ``num_mini_batches`` equal slices."""
+        batch_size = self.storage.num_envs * self.storage.num_transitions_per_env
+        if not 1 <= self.num_mini_batches <= batch_size:
+            raise ValueError("num_mini_batches must be between 1 and the rollout batch size.")
+        indices = torch.randperm(batch_size, requires_grad=False, device=self.device)
+        for _ in range(self.num_learning_epochs):
+            for i in range(self.num_mini_batches):
+                yield indices[i * batch_size // self.num_mini_batches:(i + 1) * batch_size // self.num_mini_batches]
+
+    def rollout_sources(self) -> RolloutStorage.Batch:
+        """The whole rollout, flattened to one row per transition: views of the storage's buffers."""
+        st = self.storage
+        return RolloutStorage.Batch(
+            observations=st.observations.flatten(0, 1),
+            actions=st.actions.flatten(0, 1),
+            values=st.values.flatten(0, 1),
+            advantages=st.advantages.flatten(0, 1),
+            returns=st.returns.flatten(0, 1),
+            old_actions_log_prob=st.actions_log_prob.flatten(0, 1),
+            old_distribution_params=tuple(p.flatten(0, 1) for p in st.distribution_params),
+        )
+
+    def _captured_indexed_step(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``capture_gathers``: the mini-batch step with its row gathers in the graph, reading the rollout through
+        a static index tensor (warm-up and capture as in :meth:`_captured_step`). The graph reads the buffers
+        that were the storage's at capture; :meth:`update` refreshes them first."""
+        if self._graph is None:
+            if self._capture_stream is None:
+                self._capture_stream = torch.cuda.Stream(self.device)
+            side = self._capture_stream
+            if self._graph_warmup > 0:
+                self._graph_warmup -= 1
+                side.wait_stream(torch.cuda.current_stream(self.device))
+                with torch.cuda.stream(side):
+                    out = self._mini_batch_step(_gather_batch(self.rollout_sources(), idx))
+                torch.cuda.current_stream(self.device).wait_stream(side)
+                return out
+            self._static_idx, self._static_sources = idx.clone(), self.rollout_sources()
+            self.optimizer.zero_grad(set_to_none=True)
+            graph = torch.cuda.CUDAGraph()
+            try:
+                with torch.cuda.graph(graph, stream=side):
+                    self._static_out = self._mini_batch_step(_gather_batch(self._static_sources, self._static_idx))
+            except RuntimeError as e:
+                raise RuntimeError(
+                    f"algorithm.capture_gathers: the PPO mini-batch step could not be captured ({e}); "
+                    "set algorithm.capture_gathers=false."
+                ) from e
+            self._graph = graph
+        else:
+            self._static_idx.copy_(idx)
+        self._graph.replay()
+        return {k: v.clone() for k, v in self._static_out.items()}
+
     def update(self) -> dict[str, float]:
         """Run optimization epochs over stored batches and return mean losses (+ aux losses and metrics).
 
@@ -538,11 +607,16 @@ class FaultPPO(PPO):
         """
         if self.actor.is_recurrent or self.critic.is_recurrent:
             generator = self.storage.recurrent_mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+            steps = map(self._mini_batch_step, generator)
+        elif self.capture_gathers:
+            if self._graph is not None:  # rsl-rl replaces some buffers every update (compute_returns: advantages)
+                _refresh_moved(self._static_sources, self.rollout_sources())
+            steps = map(self._captured_indexed_step, self.mini_batch_indices())
         else:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+            steps = map(self._captured_step if self.cuda_graph_update else self._mini_batch_step, generator)
         sums: dict[str, torch.Tensor] = {}
-        for batch in generator:
-            step = self._captured_step(batch) if self.cuda_graph_update else self._mini_batch_step(batch)
+        for step in steps:
             for name, value in step.items():
                 sums[name] = sums[name] + value if name in sums else value.clone()
         num_updates = self.num_learning_epochs * self.num_mini_batches
@@ -590,3 +664,27 @@ def _copy_batch(dst: RolloutStorage.Batch, src: RolloutStorage.Batch) -> None:
         getattr(dst, k).copy_(getattr(src, k))
     for d, s in zip(dst.old_distribution_params, src.old_distribution_params):
         d.copy_(s)
+
+
+def _gather_batch(sources: RolloutStorage.Batch, idx: torch.Tensor) -> RolloutStorage.Batch:
+    """The rows ``idx`` of every tensor of ``sources``, as rsl-rl's ``mini_batch_generator`` yields them."""
+    return RolloutStorage.Batch(
+        observations=sources.observations[idx],
+        **{k: getattr(sources, k)[idx] for k in _BATCH_TENSORS},
+        old_distribution_params=tuple(p[idx] for p in sources.old_distribution_params),
+    )
+
+
+def _refresh_moved(captured: RolloutStorage.Batch, current: RolloutStorage.Batch) -> None:
+    """Copy each tensor of ``current`` whose buffer is not the captured one into the captured one.
+
+    The storage's buffers are inference tensors (the rollout and ``compute_returns`` run under
+    ``torch.inference_mode``), which only take in-place writes inside it."""
+    pairs = [(captured.observations[k], current.observations[k])
+             for k in captured.observations.keys(include_nested=True, leaves_only=True)]
+    pairs += [(getattr(captured, k), getattr(current, k)) for k in _BATCH_TENSORS]
+    pairs += list(zip(captured.old_distribution_params, current.old_distribution_params))
+    with torch.inference_mode():
+        for dst, src in pairs:
+            if dst.data_ptr() != src.data_ptr():
+                dst.copy_(src)
