@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train MoE Large and MLP Large side by side on one GPU with the same budget (wall clock, envs, seed), then
-# pack each run directory (configs, run.json, xz-compressed events and latest checkpoint) into $OUT/runs.tar.
+# pack each run directory it trained (configs, run.json, xz-compressed events and latest checkpoint) into
+# $OUT/run_<run name>.tar.
 #
 #   MINUTES=8 NUM_ENVS=8192 bash results/scripts/train_pair.sh                 # new runs
 #   MINUTES=8 RESUME="/tmp/runs/go2_rough/A /tmp/runs/go2_rough/B" bash results/scripts/train_pair.sh   # continue them
@@ -60,6 +61,7 @@ overrides_for() {  # the extra overrides of an agent or run name: MOE_OVERRIDES 
 latest_iteration() {  # the highest K of the model_K.pt files of the given run directories
   ls "$@" 2>/dev/null | sed -n 's/^model_\([0-9]*\)\.pt$/\1/p' | sort -n | tail -n 1
 }
+started=$(mktemp)  # runs with a checkpoint newer than this were trained by this call
 pids=()
 if [[ -n ${RESUME:-} ]]; then
   for run in $RESUME; do
@@ -93,12 +95,14 @@ else
 fi
 for pid in "${pids[@]}"; do wait "$pid"; echo "train pid $pid: rc $?"; done
 for log in "$OUT"/train_*.log; do echo "== $log"; grep -v "^\s*$" "$log" | tail -n 6; done
-# one tarball (the machine returns only so many files) in the committed layout of results/runs/<pair>/<run>:
-# configs and run.json as they are, the latest checkpoint and the tensorboard events xz-compressed
-# (restore_run.sh unpacks such a directory)
-stage=$(mktemp -d)
+# one tarball per run that this call trained (the machine returns only so many files, each under a size limit;
+# three full runs in one tar did not come back), in the committed layout of results/runs/<pair>/<run>: configs
+# and run.json as they are, the latest checkpoint and the tensorboard events xz-compressed (restore_run.sh
+# unpacks such a directory)
 for run in "$RUNS"/*/*/; do
   run=${run%/}
+  [[ -n $(find "$run" -maxdepth 1 -name 'model_*.pt' -newer "$started") ]] || continue  # not trained by this call
+  stage=$(mktemp -d)
   dest="$stage/$(basename "$run")"
   mkdir -p "$dest"
   find "$run" -maxdepth 1 -type f \( -name '*.yaml' -o -name '*.json' \) -exec cp {} "$dest"/ \;
@@ -106,6 +110,6 @@ for run in "$RUNS"/*/*/; do
   for f in $latest "$run"/events.out.tfevents.*; do
     [[ -f $f ]] && xz -T0 -6 -c "$f" >"$dest/$(basename "$f").xz"
   done
+  tar cf "$OUT/run_$(basename "$run").tar" -C "$stage" .
+  tar tvf "$OUT/run_$(basename "$run").tar"
 done
-tar cf "$OUT/runs.tar" -C "$stage" .
-tar tvf "$OUT/runs.tar"
