@@ -31,6 +31,8 @@ step equiv_norandom 150 python benchmarks/graph_equivalence.py --num-envs 512 --
   --action-std 0.0 --out "$OUT/equiv_norandom.json"
 mkdir -p /tmp/suite && cp "$OUT"/equiv_*.json /tmp/suite/ 2>/dev/null
 step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 30 --out "$OUT/equiv_random.json"
+# the captured PPO update (with and without captured gathers) against the eager one, MoE and MLP, small sizes
+step gpu_tests 240 python -m pytest -q -p no:cacheprovider tests/test_gpu_capture.py
 step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph.json" env.cuda_graph=true
 step env_graph_compiled 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \

@@ -30,7 +30,7 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import torch
 import torch.nn as nn
@@ -505,15 +505,18 @@ class FaultPPO(PPO):
         if reasons:
             raise ValueError(f"cuda_graph_update is not supported with: {', '.join(reasons)}")
 
-    def _captured_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
-        """Replay one captured mini-batch step on static copies of the batch (captured on first use).
+    def _run_captured(self, eager: Callable[[], dict[str, torch.Tensor]],
+                      prepare: Callable[[], Callable[[], dict[str, torch.Tensor]]],
+                      refill: Callable[[], None]) -> dict[str, torch.Tensor]:
+        """Warm up, capture once, then replay the mini-batch step.
 
-        The first mini-batches run eagerly on a side stream (warm-up, as torch.cuda.graphs requires); the next is
-        copied into static buffers and captured, and every later one is copied in and replayed. The warm-up and the
-        capture share one stream: autograd's gradient accumulators remember the stream they were made on, and a
-        fresh stream per warm-up made torch warn that they mismatch the capture's. A failed capture raises (it
-        leaves the CUDA RNG mid-capture, so falling back to eager in the same process does not work: seen on an
-        H200).
+        The first mini-batches run ``eager`` on a side stream (warm-up, as torch.cuda.graphs requires); the next
+        one runs ``prepare`` (which sets up the graph's static inputs and returns the step to capture) and is
+        captured; every later one runs ``refill`` (which loads its inputs into the static ones) and replays. The
+        warm-up and the capture share one stream: autograd's gradient accumulators remember the stream they were
+        made on, and a fresh stream per warm-up made torch warn that they mismatch the capture's. A failed capture
+        raises (it leaves the CUDA RNG mid-capture, so falling back to eager in the same process does not work:
+        seen on an H200).
         """
         if self._graph is None:
             if self._capture_stream is None:
@@ -523,15 +526,15 @@ class FaultPPO(PPO):
                 self._graph_warmup -= 1
                 side.wait_stream(torch.cuda.current_stream(self.device))
                 with torch.cuda.stream(side):
-                    out = self._mini_batch_step(batch)
+                    out = eager()
                 torch.cuda.current_stream(self.device).wait_stream(side)
                 return out
-            self._static_batch = _clone_batch(batch)
+            step = prepare()
             self.optimizer.zero_grad(set_to_none=True)
             graph = torch.cuda.CUDAGraph()
             try:
                 with torch.cuda.graph(graph, stream=side):
-                    self._static_out = self._mini_batch_step(self._static_batch)
+                    self._static_out = step()
             except RuntimeError as e:
                 raise RuntimeError(
                     f"algorithm.cuda_graph_update: the PPO mini-batch step could not be captured ({e}); "
@@ -539,9 +542,19 @@ class FaultPPO(PPO):
                 ) from e
             self._graph = graph
         else:
-            _copy_batch(self._static_batch, batch)
+            refill()
         self._graph.replay()
         return {k: v.clone() for k, v in self._static_out.items()}
+
+    def _captured_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """The captured mini-batch step on static copies of the batch rsl-rl's generator gathered."""
+
+        def prepare() -> Callable[[], dict[str, torch.Tensor]]:
+            self._static_batch = _clone_batch(batch)
+            return lambda: self._mini_batch_step(self._static_batch)
+
+        return self._run_captured(lambda: self._mini_batch_step(batch), prepare,
+                                  lambda: _copy_batch(self._static_batch, batch))
 
     def mini_batch_indices(self) -> Iterator[torch.Tensor]:
         """The rollout rows of each mini-batch, as rsl-rl's ``mini_batch_generator`` draws them: one permutation
@@ -568,36 +581,16 @@ class FaultPPO(PPO):
         )
 
     def _captured_indexed_step(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``capture_gathers``: the mini-batch step with its row gathers in the graph, reading the rollout through
-        a static index tensor (warm-up and capture as in :meth:`_captured_step`). The graph reads the buffers
-        that were the storage's at capture; :meth:`update` refreshes them first."""
-        if self._graph is None:
-            if self._capture_stream is None:
-                self._capture_stream = torch.cuda.Stream(self.device)
-            side = self._capture_stream
-            if self._graph_warmup > 0:
-                self._graph_warmup -= 1
-                side.wait_stream(torch.cuda.current_stream(self.device))
-                with torch.cuda.stream(side):
-                    out = self._mini_batch_step(_gather_batch(self.rollout_sources(), idx))
-                torch.cuda.current_stream(self.device).wait_stream(side)
-                return out
+        """``capture_gathers``: the captured mini-batch step with its row gathers in the graph, reading the rollout
+        through a static index tensor. The graph reads the buffers that were the storage's at capture;
+        :meth:`update` refreshes them first."""
+
+        def prepare() -> Callable[[], dict[str, torch.Tensor]]:
             self._static_idx, self._static_sources = idx.clone(), self.rollout_sources()
-            self.optimizer.zero_grad(set_to_none=True)
-            graph = torch.cuda.CUDAGraph()
-            try:
-                with torch.cuda.graph(graph, stream=side):
-                    self._static_out = self._mini_batch_step(_gather_batch(self._static_sources, self._static_idx))
-            except RuntimeError as e:
-                raise RuntimeError(
-                    f"algorithm.capture_gathers: the PPO mini-batch step could not be captured ({e}); "
-                    "set algorithm.capture_gathers=false."
-                ) from e
-            self._graph = graph
-        else:
-            self._static_idx.copy_(idx)
-        self._graph.replay()
-        return {k: v.clone() for k, v in self._static_out.items()}
+            return lambda: self._mini_batch_step(_gather_batch(self._static_sources, self._static_idx))
+
+        return self._run_captured(lambda: self._mini_batch_step(_gather_batch(self.rollout_sources(), idx)),
+                                  prepare, lambda: self._static_idx.copy_(idx))
 
     def update(self) -> dict[str, float]:
         """Run optimization epochs over stored batches and return mean losses (+ aux losses and metrics).
