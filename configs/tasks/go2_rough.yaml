@@ -30,7 +30,7 @@ terrain:
   tile_size: 8.0
   border_width: 8.0
   horizontal_scale: 0.1
-  hfield_block_tiles: 0      # 0: one heightfield; K: one per block of K x K tiles, the same surface with tighter broadphase boxes (CPU: 0.42x the sphere pairs at K=3; not measured on a GPU; docs/benchmarks.md)
+  hfield_block_tiles: 0      # 0: one heightfield; K: one per block of K x K tiles, the same surface with tighter broadphase boxes (CPU: 0.42x the sphere pairs at K=3; H100: no faster, docs/benchmarks.md)
   # reference.md §1 sub-terrains: columns by proportion, difficulty rising along the rows
   sub_terrains:
     flat: {type: flat, proportion: 0.2}

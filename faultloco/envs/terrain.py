@@ -34,7 +34,8 @@ Why one heightfield
     of the random grid that do not fall on a vertex are moved to the next vertex.
     The one geom's box reaches the tallest tile, so every robot sphere is a broadphase pair at every substep.
     ``hfield_block_tiles`` K > 0 cuts the same surface into one heightfield per block of K x K tiles, each
-    boxed by its own highest sample (a what-if for speed: :meth:`Terrain.add_to_spec`).
+    boxed by its own highest sample (a what-if for speed, :meth:`Terrain.add_to_spec`; on an H100 it was no
+    faster, docs/benchmarks.md).
 
 MuJoCo heightfield conventions used here (and why ``heights`` match MuJoCo exactly)
     ``nrow`` samples run along y, ``ncol`` along x; sample (r, c) sits at
