@@ -334,3 +334,28 @@ def test_captured_sources_follow_a_replaced_buffer() -> None:
     assert captured.advantages.data_ptr() == old_ptr  # the graph's buffer, now holding the new values
     assert torch.equal(captured.advantages, alg.storage.advantages.flatten(0, 1))
     assert {k: captured.observations[k].data_ptr() for k in kept} == kept
+
+
+def test_normalizer_update_keeps_its_buffers_in_place() -> None:
+    """A captured mini-batch step reads the tensors it was captured with; rsl-rl's EmpiricalNormalization assigns a
+    new ``_std`` at every update, so the update must write the new values back into the old storage."""
+    cfg = small_train_cfg("moe", aux_obs_normalization=True, obs_normalization=True)
+    alg, _ = build_and_update(cfg, do_update=False)
+    normalizers = [alg.actor.aux_normalizer, alg.actor.obs_normalizer]
+    storage = [{n: b.data_ptr() for n, b in m.named_buffers()} for m in normalizers]
+    alg.update()
+    for norm, ptrs in zip(normalizers, storage):
+        assert {n: b.data_ptr() for n, b in norm.named_buffers()} == ptrs
+        assert int(norm.count) > 0
+        torch.testing.assert_close(norm._std, torch.sqrt(norm._var))  # the new std, in the old tensor
+        assert not torch.allclose(norm._std, torch.ones_like(norm._std))
+
+
+def test_buffers_kept_in_place_refuses_a_reshaped_buffer() -> None:
+    from faultloco.runners.ppo import buffers_kept_in_place
+
+    m = torch.nn.Module()
+    m.register_buffer("x", torch.zeros(3))
+    with pytest.raises(RuntimeError, match="'x'.*changed shape"):
+        with buffers_kept_in_place(m):
+            m.x = torch.zeros(4)

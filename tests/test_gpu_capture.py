@@ -40,7 +40,9 @@ def test_captured_update_matches_eager(agent: str, capture_gathers: bool) -> Non
     eager_losses, eager_params = _train(agent)
     losses, params = _train(agent, cuda_graph_update=True, capture_gathers=capture_gathers)
     for k, (a, b) in enumerate(zip(losses, eager_losses)):
-        for name in ("value", "surrogate", "entropy"):
+        for name in ("value", "surrogate", "entropy", "vel_est", "fault_cls"):  # the MLP has no aux losses
+            if name not in b:
+                continue
             assert a[name] == pytest.approx(b[name], rel=1e-3, abs=1e-5), (k, name)
     for name, p in params.items():
         torch.testing.assert_close(p, eager_params[name], rtol=1e-3, atol=1e-4, msg=name)

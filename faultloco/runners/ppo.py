@@ -30,6 +30,7 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Iterator
 
 import torch
@@ -617,10 +618,11 @@ class FaultPPO(PPO):
         means = (torch.stack([sums[n].float() for n in names]) / num_updates).tolist() if names else []
         loss_dict = dict(zip(names, means))
 
-        # Update the normalizers
+        # Update the normalizers (in place: a captured mini-batch step reads the buffers it was captured with)
         obs = self.storage.observations.flatten(0, 1)
-        self.actor.update_normalization(obs)  # type: ignore
-        self.critic.update_normalization(obs)  # type: ignore
+        with buffers_kept_in_place(self.actor, self.critic):
+            self.actor.update_normalization(obs)  # type: ignore
+            self.critic.update_normalization(obs)  # type: ignore
         if self.rnd:
             self.rnd.update_normalization(obs)  # type: ignore
 
@@ -638,6 +640,29 @@ class FaultPPO(PPO):
         self.storage.clear()
 
         return loss_dict
+
+
+@contextlib.contextmanager
+def buffers_kept_in_place(*modules: nn.Module) -> Iterator[None]:
+    """Write every buffer that the block assigns anew back into the buffer's old storage.
+
+    rsl-rl's ``EmpiricalNormalization.update`` assigns a new ``_std`` tensor (``self._std = torch.sqrt(...)``).
+    A captured mini-batch step (``cuda_graph_update``) goes on reading the tensor it was captured with, so without
+    this the normalizer's std stayed at its value at capture (ones) for the whole run, in the update only.
+    """
+    before = [(m, name, buf) for module in modules for m in module.modules()
+              for name, buf in m._buffers.items() if buf is not None]
+    yield
+    for m, name, old in before:
+        new = m._buffers.get(name)
+        if new is None or new is old:
+            continue
+        if new.shape != old.shape or new.dtype != old.dtype or new.device != old.device:
+            raise RuntimeError(f"buffer {name!r} of {type(m).__name__} changed shape, dtype or device in the "
+                               f"normalizer update: {tuple(old.shape)} {old.dtype} -> {tuple(new.shape)} {new.dtype}")
+        with torch.no_grad():
+            old.copy_(new)
+        m._buffers[name] = old
 
 
 _BATCH_TENSORS = ("actions", "values", "advantages", "returns", "old_actions_log_prob")
