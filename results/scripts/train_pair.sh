@@ -8,6 +8,7 @@
 #   SOLO=1 MINUTES=5 NUM_ENVS=16384 bash results/scripts/train_pair.sh         # one after the other, each alone
 #   TASK=go2_rough_release SOLO=1 ... bash results/scripts/train_pair.sh      # new runs on another task (default go2_rough)
 #   SOLO=1 MINUTES=4 RESUME="A B" bash results/scripts/train_pair.sh           # continue them one at a time, B up to A's count
+#   SEED=7 RUN_NAME=seed7 AGENTS=moe_large ... bash results/scripts/train_pair.sh   # new runs with another seed and name
 #   MOE_OVERRIDES="agent.actor.routing=scheduled ..." ...                       # extra overrides for the MoE runs only
 #                                                                              # (MLP_OVERRIDES likewise for the MLP runs)
 #
@@ -27,6 +28,9 @@ AGENTS=${AGENTS:-"moe_large mlp_large"}
 TASK=${TASK:-go2_rough}  # new runs only: a resumed run keeps its own task
 MAX_ITERATIONS=${MAX_ITERATIONS:-20000}
 RUNS=${RUNS_DIR:-/tmp/runs}
+RUN_NAME=${RUN_NAME:-pair}  # new runs: <time>_<agent>_<RUN_NAME>
+seed_args=()
+[[ -n ${SEED:-} ]] && seed_args=(--seed "$SEED")  # new runs only (default: faultloco-train's 42)
 mkdir -p "$OUT" "$RUNS"
 if [[ -z ${GRAPH:-} ]]; then
   GRAPH=$(python - <<'EOF'
@@ -82,12 +86,12 @@ else
   for agent in $AGENTS; do
     read -ra extra <<<"$(overrides_for "$agent")"
     python -m faultloco.cli.train --task "$TASK" --agent "$agent" --num-envs "$NUM_ENVS" --max-iterations "$MAX_ITERATIONS" \
-      --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name pair "task.env.cuda_graph=$GRAPH" \
+      --max-minutes "$MINUTES" --log-dir "$RUNS" --run-name "$RUN_NAME" "${seed_args[@]}" "task.env.cuda_graph=$GRAPH" \
       "agent.algorithm.cuda_graph_update=$PPO_GRAPH" "${extra[@]}" >"$OUT/train_$agent.log" 2>&1 &
     pids+=($!)
     if [[ -n ${SOLO:-} ]]; then  # wait for it, then give the next agent the same number of iterations
       wait "$!"; echo "train $agent: rc $?"; pids=()
-      last=$(latest_iteration "$RUNS/$TASK"/*_"$agent"_pair)
+      last=$(latest_iteration "$RUNS/$TASK"/*_"$agent"_"$RUN_NAME")
       [[ -n $last ]] && MAX_ITERATIONS=$((last + 1))
       echo "next agents: --max-iterations $MAX_ITERATIONS"
     fi
