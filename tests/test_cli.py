@@ -226,6 +226,7 @@ def test_cuda_trained_run_plays_and_exports_on_cpu(runs, tmp_path):
     shutil.copytree(runs["mlp"], run)
     agent = yaml.safe_load((run / "resolved_agent.yaml").read_text())
     agent["algorithm"]["cuda_graph_update"] = True  # as written by a GPU run
+    agent["algorithm"]["capture_gathers"] = True  # set explicitly: needs cuda_graph_update
     (run / "resolved_agent.yaml").write_text(yaml.safe_dump(agent))
     assert play_cli.main(["--run", str(run), "--num-envs", "4", "--steps", "5", "--device", "cpu", "--name", "c"]) == 0
     assert export_cli.main(["--run", str(run), "--out", str(tmp_path / "p.onnx")]) == 0

@@ -161,10 +161,21 @@ class RunInfo:
     def inference_agent_cfg(self) -> dict:
         """The agent config for evaluation and export: training-only device features off, so a run trained
         with the captured (CUDA-only) PPO update can be played or exported on any device."""
-        cfg = copy.deepcopy(self.agent_cfg)
-        if isinstance(cfg.get("algorithm"), dict) and "cuda_graph_update" in cfg["algorithm"]:
-            cfg["algorithm"]["cuda_graph_update"] = False
-        return cfg
+        return without_captured_update(self.agent_cfg)
+
+
+CAPTURED_UPDATE_KEYS = ("cuda_graph_update", "capture_gathers")  # CUDA-only switches of the PPO update
+
+
+def without_captured_update(agent_cfg: dict) -> dict:
+    """A copy of ``agent_cfg`` with the captured PPO update's switches off (those the config has)."""
+    cfg = copy.deepcopy(agent_cfg)
+    algorithm = cfg.get("algorithm")
+    if isinstance(algorithm, dict):
+        for key in CAPTURED_UPDATE_KEYS:
+            if key in algorithm:
+                algorithm[key] = False
+    return cfg
 
 
 def load_run(path: str | Path) -> RunInfo:

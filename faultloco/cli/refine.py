@@ -37,6 +37,7 @@ from faultloco.cli.common import (
     run_cli,
     split_overrides,
     versions,
+    without_captured_update,
     write_json,
     write_yaml,
 )
@@ -135,8 +136,7 @@ def refine(args: argparse.Namespace, argv: list[str] | None) -> int:
     # -- build, load, refine
     torch.manual_seed(args.seed)
     env = build_env(task_cfg, args.num_envs, args.device)
-    inference_cfg = copy.deepcopy(agent_cfg)
-    inference_cfg.get("algorithm", {})["cuda_graph_update"] = False
+    inference_cfg = without_captured_update(agent_cfg)
     try:
         runner = FaultLocoRunner(env, inference_cfg, log_dir=None, device=args.device)
     except (ValueError, TypeError, KeyError) as e:
