@@ -93,14 +93,14 @@ step ppo_graph_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_roug
 step ppo_bf16_auxfrac_matmulbias 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large \
   --num-envs 16384 --steps 24 --out "$OUT/ppo_bf16_auxfrac_matmulbias.json" algorithm.cuda_graph_update=true \
   algorithm.use_mixed_precision=true algorithm.aux_batch_fraction=0.125 algorithm.matmul_bias_grad=true
-# the mini-batch gathers inside the captured graph (algorithm.capture_gathers): compare with ppo_graph and
-# ppo_bf16_auxfrac_matmulbias (docs/benchmarks.md "Twenty-second session": predicted about 6 ms off)
-step ppo_graph_gathers 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
-  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_gathers.json" algorithm.cuda_graph_update=true \
-  algorithm.capture_gathers=true
-step ppo_fast_gathers 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large_fast \
-  --num-envs 16384 --steps 24 --out "$OUT/ppo_fast_gathers.json" algorithm.cuda_graph_update=true \
-  algorithm.capture_gathers=true
+# the captured update without its mini-batch gathers in the graph (algorithm.capture_gathers=false; null, the
+# shipped value, puts them in whenever cuda_graph_update is on): compare with ppo_graph (docs/benchmarks.md
+# "Twenty-third session": 7 ms off both Large updates); and the fast preset as shipped, captured
+step ppo_graph_nogathers 120 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large mlp_large \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_graph_nogathers.json" algorithm.cuda_graph_update=true \
+  algorithm.capture_gathers=false
+step ppo_fast 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large_fast \
+  --num-envs 16384 --steps 24 --out "$OUT/ppo_fast.json" algorithm.cuda_graph_update=true
 step ppo_train_sparse 90 python -m faultloco.cli.bench --ppo --task go2_rough --agent moe_large --num-envs 16384 \
   --steps 24 --out "$OUT/ppo_train_sparse.json" actor.train_dispatch=sparse critic.train_dispatch=sparse
 # kernel time of one eager update by op, kernel category and forward submodule (TF32, then bf16)

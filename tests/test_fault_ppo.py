@@ -289,6 +289,13 @@ def test_capture_gathers_needs_the_captured_update() -> None:
         build_and_update(cfg, do_update=False)
 
 
+def test_capture_gathers_defaults_to_the_captured_updates_setting() -> None:
+    cfg = load_agent_cfg("moe_large")
+    assert cfg["algorithm"]["capture_gathers"] is None  # shipped: follow cuda_graph_update
+    alg, _ = build_and_update(small_train_cfg("moe"), do_update=False)  # eager update, no capture_gathers key
+    assert alg.capture_gathers is False
+
+
 def _same_batch(a, b) -> None:
     keys = list(a.observations.keys(include_nested=True, leaves_only=True))
     assert keys == list(b.observations.keys(include_nested=True, leaves_only=True))

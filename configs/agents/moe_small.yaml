@@ -32,7 +32,7 @@ algorithm:
   pcgrad_task_group: expert  # the observation key with each sample's task (fault condition) index
   pcgrad_networks: [actor, critic]  # the networks PCGrad projects (docs/usage.md)
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
-  capture_gathers: false    # with cuda_graph_update: the mini-batch gathers inside the graph too (docs/benchmarks.md)
+  capture_gathers: null     # the mini-batch gathers inside the update's graph too; null: whenever cuda_graph_update is on (docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
   matmul_precision: high   # TF32 tensor cores for float32 matmuls on CUDA (docs/benchmarks.md)
   matmul_bias_grad: false  # bias gradients as one matmul instead of a column sum (the same sum, faster on a GPU; docs/benchmarks.md)

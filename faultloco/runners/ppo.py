@@ -66,7 +66,7 @@ class FaultPPO(PPO):
         aux_loss_coefs: dict[str, float] | None = None,
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
-        capture_gathers: bool = False,
+        capture_gathers: bool | None = None,
         matmul_precision: str | None = None,
         matmul_bias_grad: bool = False,
         aux_batch_fraction: float = 1.0,
@@ -87,7 +87,8 @@ class FaultPPO(PPO):
             inside the graph too, through a static index tensor: each replay copies the 98,304 indices (at 16,384
             envs x 24 steps, 4 mini-batches) instead of the whole gathered mini-batch, about 0.9 GB of traffic
             per mini-batch. The mini-batches are the ones rsl-rl's ``mini_batch_generator`` draws (the same
-            permutation and slices). Predicted about 6 ms off the MoE Large's update; not yet measured.
+            permutation and slices). ``None`` (default): on exactly when ``cuda_graph_update`` is; measured
+            7 ms off the captured MoE Large's and MLP Large's updates on an H100 (docs/benchmarks.md).
         matmul_precision: torch's float32 matmul precision, set for the whole process
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
@@ -133,7 +134,7 @@ class FaultPPO(PPO):
         self.cuda_graph_update = bool(cuda_graph_update)
         if self.cuda_graph_update:
             self._check_capturable()
-        self.capture_gathers = bool(capture_gathers)
+        self.capture_gathers = self.cuda_graph_update if capture_gathers is None else bool(capture_gathers)
         if self.capture_gathers and not self.cuda_graph_update:
             raise ValueError("algorithm.capture_gathers needs algorithm.cuda_graph_update=true (it captures the "
                              "mini-batch gathers into the update's CUDA graph)")
