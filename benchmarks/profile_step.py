@@ -8,8 +8,11 @@ the physics and the kinematics refresh). For each phase it reports the device ti
 per env step. On CUDA a range is also a GPU annotation spanning its kernels, so this may be the phase's GPU span
 (idle gaps included) rather than its kernel sum; ``all_kernels_ms`` is the kernel sum over the whole step (the
 ranges left out) and ``kernel_launches_per_step`` the kernel count. Kernels are also listed by name under
-``top_kernels`` (MuJoCo-Warp launches through the driver API, so its kernels belong to no torch op). On CPU it
-reports CPU time instead (useful only as a smoke test).
+``top_kernels`` (MuJoCo-Warp launches through the driver API, so its kernels belong to no torch op), and each
+phase's torch ops under ``top_ops_by_phase``: the ops called directly in the phase's range, by name, with the
+device time of the kernels each launched (its nested ops' included), and ``torch_ops_ms``, their sum, so the
+rest of the phase's span is Warp kernels and gaps. On CPU it reports CPU time instead (useful only as a smoke
+test).
 """
 
 from __future__ import annotations
@@ -30,6 +33,31 @@ from op_count import PHASES, wrap_phases  # noqa: E402  (benchmarks/ is the work
 EXTRA = [("sim", "step", "physics"), ("sim", "refresh", "kinematics_refresh")]
 
 
+def phase_ops(events, labels: list[str], attr: str, steps: int, top: int) -> dict[str, dict]:  # noqa: ANN001
+    """Per phase: the time of the torch ops called directly in its ranges, summed by op name (nested phases are
+    left to their own entry), in ms per env step."""
+    out = {}
+    for label in labels:
+        by_op: dict[str, list[float]] = {}
+        for r in (e for e in events if e.name == label):
+            for child in r.cpu_children:
+                if child.name in labels:
+                    continue
+                entry = by_op.setdefault(child.name, [0.0, 0])
+                entry[0] += getattr(child, attr)
+                entry[1] += 1
+        if not by_op:
+            continue
+        ranked = sorted(by_op.items(), key=lambda kv: -kv[1][0])
+        out[label] = {
+            "torch_ops_ms": sum(t for t, _ in by_op.values()) / steps / 1e3,
+            "ops_per_step": sum(n for _, n in by_op.values()) / steps,
+            "top": [{"op": name, "ms_per_step": t / steps / 1e3, "calls_per_step": n / steps}
+                    for name, (t, n) in ranked[:top]],
+        }
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="go2_rough")
@@ -37,6 +65,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--device", default="cuda")
     p.add_argument("--top", type=int, default=15)
+    p.add_argument("--top-ops", type=int, default=8, help="torch ops listed per phase")
     p.add_argument("--out", default=None)
     p.add_argument("overrides", nargs="*", help="task overrides, e.g. terrain.hfield_block_tiles=3")
     args = p.parse_args()
@@ -64,6 +93,7 @@ def main() -> None:
     all_kernels = [e for e in events if cuda and e.device_type.name == "CUDA" and e.key not in labels]
     kernels = sorted(all_kernels, key=lambda e: -getattr(e, attr))[: args.top]
     total_device = sum(getattr(e, attr) for e in all_kernels)
+    ops_by_phase = phase_ops(prof.events(), labels, attr, args.steps, args.top_ops)
     result = {
         "task": args.task, "num_envs": args.num_envs, "steps": args.steps,
         "device": torch.cuda.get_device_name() if cuda else "cpu",
@@ -73,6 +103,7 @@ def main() -> None:
         "kernel_launches_per_step": sum(e.count for e in all_kernels) / args.steps if cuda else None,
         "top_kernels": [{"name": e.key[:120], "ms_per_step": getattr(e, attr) / args.steps / 1e3, "calls": e.count}
                         for e in kernels],
+        "top_ops_by_phase": ops_by_phase,
     }
     print(json.dumps(result, indent=1))
     if args.out:

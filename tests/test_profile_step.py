@@ -1,0 +1,35 @@
+"""benchmarks/profile_step.py: each phase's torch ops, summed by name, nested phases left to their own entry."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import torch
+from torch.profiler import ProfilerActivity, profile, record_function
+
+BENCH = Path(__file__).parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))  # profile_step imports op_count from its own folder
+spec = importlib.util.spec_from_file_location("profile_step", BENCH / "profile_step.py")
+profile_step = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(profile_step)
+
+
+def test_phase_ops_sums_each_phases_own_ops_per_step() -> None:
+    a = torch.randn(256, 64)
+    steps = 2
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            with record_function("state"):
+                torch.mul(a, 2.0)
+                torch.mul(a, 3.0)
+                with record_function("rewards"):  # a phase inside another: its ops are its own
+                    torch.cat([a, a])
+            with record_function("rewards"):
+                torch.exp(a)
+    ops = profile_step.phase_ops(prof.events(), ["state", "rewards"], "cpu_time_total", steps, top=5)
+    state = {o["op"]: o for o in ops["state"]["top"]}
+    rewards = {o["op"]: o for o in ops["rewards"]["top"]}
+    assert set(state) == {"aten::mul"} and state["aten::mul"]["calls_per_step"] == 2
+    assert set(rewards) == {"aten::cat", "aten::exp"}
+    assert ops["rewards"]["ops_per_step"] == 2 and ops["state"]["ops_per_step"] == 2
+    assert ops["state"]["torch_ops_ms"] == state["aten::mul"]["ms_per_step"] > 0
