@@ -368,23 +368,6 @@ def test_buffers_kept_in_place_refuses_a_reshaped_buffer() -> None:
             m.x = torch.zeros(4)
 
 
-def _addresses(alg) -> dict[str, int]:  # noqa: ANN001
-    """Where every tensor a captured mini-batch step reads lives: parameters, buffers, optimizer state."""
-    out = {}
-    for net in ("actor", "critic"):
-        module = getattr(alg, net)
-        out.update({f"{net}.param.{n}": t.data_ptr() for n, t in module.named_parameters()})
-        out.update({f"{net}.buffer.{n}": t.data_ptr() for n, t in module.named_buffers()})
-    for i, group in enumerate(alg.optimizer.param_groups):
-        if torch.is_tensor(group["lr"]):
-            out[f"optimizer.group{i}.lr"] = group["lr"].data_ptr()
-        for j, p in enumerate(group["params"]):
-            for k, t in alg.optimizer.state.get(p, {}).items():
-                if torch.is_tensor(t):
-                    out[f"optimizer.group{i}.param{j}.{k}"] = t.data_ptr()
-    return out
-
-
 @pytest.mark.parametrize("actor", ["mlp", "moe"])
 def test_an_update_leaves_every_tensor_where_a_captured_step_reads_it(actor: str) -> None:
     """CUDA graphs read fixed addresses: after the first update (which creates Adam's state), no update may move a
@@ -395,14 +378,25 @@ def test_an_update_leaves_every_tensor_where_a_captured_step_reads_it(actor: str
     alg, _ = build_and_update(cfg)
     env = ToyFaultEnv(num_envs=16, seed=5)
     obs = env.get_observations()
-    before = _addresses(alg)
-    assert any(".buffer." in k and "_std" in k for k in before)  # a normalizer is there to test
+    before = alg.tensor_addresses()
+    assert any(k.endswith("_std (buffer)") for k in before)  # a normalizer is there to test
     with torch.inference_mode():
         for _ in range(alg.storage.num_transitions_per_env):
             obs, rew, dones, extras = env.step(alg.act(obs))
             alg.process_env_step(obs, rew, dones, extras)
         alg.compute_returns(obs)
     alg.update()
-    after = _addresses(alg)
+    after = alg.tensor_addresses()
     moved = sorted(k for k in before if after.get(k) != before[k])
     assert not moved, moved
+
+
+def test_a_replay_refuses_tensors_that_moved_since_the_capture() -> None:
+    """A graph replay after a tensor was replaced would read stale memory: the update raises, naming it."""
+    alg, _ = build_and_update(small_train_cfg("moe", aux_obs_normalization=True))
+    alg._graph = object()  # stands in for a captured step (CPU: no CUDA graph)
+    alg._captured_addresses = alg.tensor_addresses()
+    norm = alg.actor.aux_normalizer
+    norm._std = norm._std.clone()  # what rsl-rl's EmpiricalNormalization.update does
+    with pytest.raises(RuntimeError, match=r"replaced since the capture.*aux_normalizer\._std"):
+        alg.update()

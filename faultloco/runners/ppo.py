@@ -140,6 +140,7 @@ class FaultPPO(PPO):
                              "mini-batch gathers into the update's CUDA graph)")
         self._rebuild_optimizer(capturable=self.cuda_graph_update)
         self._graph, self._graph_warmup = None, 3
+        self._captured_addresses: dict[str, int] = {}  # where the captured step's tensors lived at capture
         self._capture_stream = None  # one side stream for the warm-up and the capture (see _captured_step)
         self._static_idx, self._static_sources = None, None  # capture_gathers: the graph's index and sources
         self.aux_loss_coefs = {k: float(v) for k, v in (aux_loss_coefs or {}).items()}
@@ -543,10 +544,40 @@ class FaultPPO(PPO):
                     "the actor or critic syncs with the host. Set algorithm.cuda_graph_update=false."
                 ) from e
             self._graph = graph
+            self._captured_addresses = self.tensor_addresses()
         else:
             refill()
         self._graph.replay()
         return {k: v.clone() for k, v in self._static_out.items()}
+
+    def tensor_addresses(self) -> dict[str, int]:
+        """Where every tensor that a captured mini-batch step reads lives: the actor's and critic's parameters and
+        buffers and the optimizer's learning rates and state. A CUDA graph reads fixed addresses, so none may move
+        after the capture."""
+        out = {}
+        for net in ("actor", "critic"):
+            module = getattr(self, net)
+            out.update({f"{net}.{n}": t.data_ptr() for n, t in module.named_parameters()})
+            out.update({f"{net}.{n} (buffer)": t.data_ptr() for n, t in module.named_buffers()})
+        names = {id(p): n for net in ("actor", "critic") for n, p in getattr(self, net).named_parameters(prefix=net)}
+        for i, group in enumerate(self.optimizer.param_groups):
+            if torch.is_tensor(group["lr"]):
+                out[f"optimizer group {i} lr"] = group["lr"].data_ptr()
+            for p in group["params"]:
+                for key, t in self.optimizer.state.get(p, {}).items():
+                    if torch.is_tensor(t):
+                        out[f"optimizer {key} of {names.get(id(p), '?')}"] = t.data_ptr()
+        return out
+
+    def _check_captured_addresses(self) -> None:
+        """Refuse to replay a graph whose tensors moved (the replay would read stale memory, silently)."""
+        now = self.tensor_addresses()
+        moved = [k for k, ptr in self._captured_addresses.items() if now.get(k) != ptr]
+        if moved:
+            raise RuntimeError(
+                f"algorithm.cuda_graph_update: {len(moved)} tensor(s) the captured PPO step reads were replaced since "
+                f"the capture, so a replay would read stale memory: {', '.join(moved[:8])}. Update them in place "
+                "(tensor.copy_), or set algorithm.cuda_graph_update=false.")
 
     def _captured_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """The captured mini-batch step on static copies of the batch rsl-rl's generator gathered."""
@@ -600,6 +631,8 @@ class FaultPPO(PPO):
         The mini-batch steps queue on the device without a host sync (losses and the adaptive learning rate stay
         tensors); the loss means come to the host once, at the end.
         """
+        if self._graph is not None:
+            self._check_captured_addresses()
         if self.actor.is_recurrent or self.critic.is_recurrent:
             generator = self.storage.recurrent_mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
             steps = map(self._mini_batch_step, generator)
