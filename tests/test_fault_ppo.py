@@ -157,20 +157,22 @@ def test_non_adam_optimizer_keeps_host_learning_rate() -> None:
     assert isinstance(alg.optimizer.param_groups[0]["lr"], float) and math.isfinite(loss["value"])
 
 
-def test_cuda_graph_update_refuses_cpu() -> None:
-    cfg = small_train_cfg("mlp")
-    cfg["algorithm"]["cuda_graph_update"] = True
-    with pytest.raises(ValueError, match="cuda_graph_update is not supported with: device cpu is not CUDA"):
+@pytest.mark.parametrize(("actor", "algorithm", "actor_cfg", "message", "absent"), [
+    ("mlp", {"cuda_graph_update": True}, {}, "cuda_graph_update is not supported with: device cpu is not CUDA", None),
+    # the critic kept dense dispatch, so only the actor is named
+    ("moe", {"cuda_graph_update": True}, {"train_dispatch": "sparse"},
+     r"actor\.train_dispatch=sparse \(use dense or grouped_mm\)", "critic.train_dispatch"),
+    ("moe", {"capture_gathers": True}, {}, "capture_gathers needs algorithm.cuda_graph_update=true", None),
+])
+def test_captured_update_settings_it_cannot_honour_are_refused(actor: str, algorithm: dict, actor_cfg: dict,
+                                                               message: str, absent: str | None) -> None:
+    cfg = small_train_cfg(actor)
+    cfg["algorithm"].update(algorithm)
+    cfg["actor"].update(actor_cfg)
+    with pytest.raises(ValueError, match=message) as err:
         build_and_update(cfg, do_update=False)
-
-
-def test_cuda_graph_update_refuses_sparse_train_dispatch() -> None:
-    cfg = small_train_cfg("moe")
-    cfg["algorithm"]["cuda_graph_update"] = True
-    cfg["actor"]["train_dispatch"] = "sparse"
-    with pytest.raises(ValueError, match=r"actor\.train_dispatch=sparse \(use dense or grouped_mm\)") as err:
-        build_and_update(cfg, do_update=False)
-    assert "critic.train_dispatch" not in str(err.value)  # the critic kept dense dispatch
+    if absent:
+        assert absent not in str(err.value)
 
 
 def test_learning_rate_survives_checkpoint_round_trip() -> None:
@@ -280,13 +282,6 @@ def test_aux_networks_keep_their_own_learning_rate_when_asked() -> None:
         shared.load(saved, None, strict=True)
     with pytest.raises(ValueError, match="aux_learning_rate must be positive"):
         build_and_update({**cfg, "algorithm": {**cfg["algorithm"], "aux_learning_rate": 0.0}}, do_update=False)
-
-
-def test_capture_gathers_needs_the_captured_update() -> None:
-    cfg = small_train_cfg("moe")
-    cfg["algorithm"]["capture_gathers"] = True
-    with pytest.raises(ValueError, match="capture_gathers needs algorithm.cuda_graph_update=true"):
-        build_and_update(cfg, do_update=False)
 
 
 def test_capture_gathers_defaults_to_the_captured_updates_setting() -> None:

@@ -554,12 +554,12 @@ class FaultPPO(PPO):
         """Where every tensor that a captured mini-batch step reads lives: the actor's and critic's parameters and
         buffers and the optimizer's learning rates and state. A CUDA graph reads fixed addresses, so none may move
         after the capture."""
-        out = {}
+        out, names = {}, {}
         for net in ("actor", "critic"):
             module = getattr(self, net)
-            out.update({f"{net}.{n}": t.data_ptr() for n, t in module.named_parameters()})
-            out.update({f"{net}.{n} (buffer)": t.data_ptr() for n, t in module.named_buffers()})
-        names = {id(p): n for net in ("actor", "critic") for n, p in getattr(self, net).named_parameters(prefix=net)}
+            for n, p in module.named_parameters(prefix=net):
+                out[n], names[id(p)] = p.data_ptr(), n
+            out.update({f"{n} (buffer)": t.data_ptr() for n, t in module.named_buffers(prefix=net)})
         for i, group in enumerate(self.optimizer.param_groups):
             if torch.is_tensor(group["lr"]):
                 out[f"optimizer group {i} lr"] = group["lr"].data_ptr()
