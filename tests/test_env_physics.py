@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -133,6 +135,48 @@ def _check_foot_scan(env):
     torch.testing.assert_close(s.foot_terrain_h, expected, atol=1e-6, rtol=0)
     centre = env.terrain.height_at(s.foot_pos_w[..., :2].reshape(-1, 2)).reshape(env.num_envs, 4)
     assert float((centre - s.foot_terrain_h).abs().max()) > 1e-3, "the scan must differ from one point somewhere"
+
+
+def test_state_terrain_heights_match_the_torch_lookup(rough_env):
+    """The state pass's one-kernel lookup (Terrain.sample_around) gives what the torch chain gives (the grids
+    turned by the base yaw with rotate_xy, added to the foot / base xy, height_at): after a step, and with the
+    robots spread over the terrain at random yaws, with and without the height scan."""
+    env, sim = rough_env, rough_env.sim
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    _check_state_terrain_heights(env)
+    saved = sim.qpos.clone()
+    try:
+        g = torch.Generator().manual_seed(2)
+        extent = torch.tensor([env.terrain.size_x, env.terrain.size_y])
+        sim.qpos[:, 0:2] = (torch.rand(env.num_envs, 2, generator=g) - 0.5) * extent * 0.9
+        half_yaw = (torch.rand(env.num_envs, generator=g) * 2 - 1) * math.pi / 2
+        zero = torch.zeros_like(half_yaw)
+        sim.qpos[:, 3:7] = torch.stack((half_yaw.cos(), zero, zero, half_yaw.sin()), dim=-1)
+        sim.refresh()
+        stale_scan = env.state.height_scan_h.clone()
+        env._update_state(advance_timers=False, height_scan=False)
+        assert torch.equal(env.state.height_scan_h, stale_scan), "the pass without the scan must leave it"
+        _check_state_terrain_heights(env, with_scan=False)
+        env._update_state(advance_timers=False)
+        _check_state_terrain_heights(env)
+        assert float(env.state.height_scan_h.std(dim=1).max()) > 0.01, "the robots must stand on uneven ground"
+    finally:
+        sim.qpos.copy_(saved)
+        sim.refresh()
+        env._update_state(advance_timers=False)
+
+
+def _check_state_terrain_heights(env, with_scan=True):
+    from faultloco.envs.math import rotate_xy
+
+    s, height_at = env.state, env.terrain.height_at
+    turn = lambda points: rotate_xy(points[None], s.base_yaw[:, None])  # noqa: E731
+    base_xy = s.base_pos_w[:, None, :2]
+    foot = height_at(s.foot_pos_w[:, :, None, :2] + turn(env._foot_points)[:, None]).mean(-1)
+    torch.testing.assert_close(s.foot_terrain_h, foot, atol=1e-5, rtol=0)
+    torch.testing.assert_close(s.pose_scan_h, height_at(base_xy + turn(env._pose_points)), atol=1e-5, rtol=0)
+    if with_scan:
+        torch.testing.assert_close(s.height_scan_h, height_at(base_xy + turn(env._scan_points)), atol=1e-5, rtol=0)
 
 
 def test_contact_peak_spans_the_last_three_physics_steps():

@@ -1,5 +1,7 @@
 """Terrain generator, MuJoCo heightfield export and the torch height lookup (classic MuJoCo, CPU)."""
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -266,3 +268,94 @@ def test_box_grid_platform_is_at_the_top_of_the_cells():
     t = _one_tile({"type": "random_grid", "grid_height_range": [0.08, 0.08]}, 0.0)
     assert _heights(t, [(0.0, 0.0), (0.9, -0.9)]).tolist() == pytest.approx([0.08, 0.08], abs=1e-6)
     assert t.tile_origins[0, 0, 2] == pytest.approx(0.08, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Terrain.sample_around: the env's rotated scans as one Warp kernel (CPU here), checked against height_at
+
+
+def _torch_sample_around(t, anchors, yaw, offsets, anchor_of_point):
+    """The torch chain sample_around replaces: anchor + rotate_xy(offset, yaw), then height_at."""
+    from faultloco.envs.math import rotate_xy
+
+    return t.height_at(anchors[:, anchor_of_point.long()] + rotate_xy(offsets[None], yaw[:, None]))
+
+
+def test_sample_around_matches_height_at_over_stairs_slope_rough_and_outside(small):
+    """Per env: one anchor on a stairs / slope / rough tile, one anywhere on the grid, one up to 3 m outside it;
+    each env its own yaw; offsets up to 1.5 m; some points exactly on grid lines."""
+    t, g = small, torch.Generator().manual_seed(3)
+    centres = [torch.from_numpy(_tile_centre(t, name, row)).float() for name in t.sub_terrain_names for row in (0, 1)]
+    n, p = len(centres), 64
+    lo, size = torch.tensor([t.x0, t.y0]), torch.tensor([t.size_x, t.size_y])
+    on_tile = torch.stack(centres) + torch.rand(n, 2, generator=g) * 2 - 1
+    anywhere = lo + torch.rand(n, 2, generator=g) * size
+    outside = lo + size + 1.5 + torch.rand(n, 2, generator=g)  # past the +x, +y corner with all offsets
+    anchors = torch.stack((on_tile, anywhere, outside), dim=1)
+    anchors[:, 1, 0] = lo[0] + torch.randint(0, t.nx, (n,), generator=g) * t.h  # on a vertical grid line
+    yaw = torch.tensor([0.0, 0.7, -2.2, math.pi, 1.3, -0.4])[:n]
+    offsets = torch.rand(p, 2, generator=g) * 3 - 1.5
+    anchor_of_point = torch.randint(0, 3, (p,), generator=g, dtype=torch.int32)
+    h = t.sample_around(anchors, yaw, offsets, anchor_of_point)
+    expected = _torch_sample_around(t, anchors, yaw, offsets, anchor_of_point)
+    assert h.shape == (n, p) and h.dtype == torch.float32
+    torch.testing.assert_close(h, expected, atol=1e-5, rtol=0)
+    assert float(expected.std()) > 0.02, "the points must sample uneven ground"
+    assert torch.equal(h[:, anchor_of_point == 2], torch.zeros(n, int((anchor_of_point == 2).sum())))  # edge: 0
+    # discriminating: the other rotation sense or one anchor for all would be far off
+    wrong = _torch_sample_around(t, anchors, -yaw, offsets, anchor_of_point)
+    assert float((wrong - h).abs().max()) > 0.01
+    out = torch.full((n, p), float("nan"))
+    assert t.sample_around(anchors, yaw, offsets, anchor_of_point, out=out) is out and torch.equal(out, h)
+
+
+def test_sample_around_outside_the_grid_takes_the_nearest_edge():
+    """A rough tile with no flat rim: points off each side and corner read the (uneven) edge next to them."""
+    t = Terrain({"num_rows": 1, "num_cols": 1, "tile_size": 2.0, "border_width": 0.0, "seed": 1,
+                 "sub_terrains": {"rough": {"type": "random_uniform", "proportion": 1.0, "border_width": 0.0}}})
+    g = torch.Generator().manual_seed(0)
+    sides = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    anchors = (sides * 1.8)[:, None]  # [6, 1, 2]: 0.8 m or more beyond the 1 m half-width
+    yaw = torch.rand(6, generator=g) * 6 - 3
+    offsets = torch.rand(32, 2, generator=g) * 1.2 - 0.6
+    index = torch.zeros(32, dtype=torch.int32)
+    h = t.sample_around(anchors, yaw, offsets, index)
+    torch.testing.assert_close(h, _torch_sample_around(t, anchors, yaw, offsets, index), atol=1e-5, rtol=0)
+    assert float(h[:4].std(dim=1).min()) > 0.005, "each side's points must read different edge heights"
+
+
+def test_sample_around_returns_vertex_heights_exactly(small):
+    """Anchors on every vertex (env = grid row, anchor = grid column): offsets of zero give ``heights`` bit for
+    bit at any yaw; an offset of (0, -h) turned by +90 degrees steps one vertex along +x (the edge column stays)."""
+    t = small
+    iy, ix = torch.meshgrid(torch.arange(t.ny), torch.arange(t.nx), indexing="ij")
+    anchors = torch.stack((t.x0 + ix * t.h, t.y0 + iy * t.h), -1).float()  # [ny, nx, 2]
+    columns = torch.arange(t.nx, dtype=torch.int32)
+    yaw = torch.linspace(-math.pi, math.pi, t.ny)
+    h = t.sample_around(anchors, yaw, torch.zeros(t.nx, 2), columns)
+    assert torch.equal(h, torch.from_numpy(t.heights))
+    step = torch.tensor([[0.0, -t.h]]).expand(t.nx, 2)
+    h = t.sample_around(anchors, torch.full((t.ny,), math.pi / 2), step, columns)
+    shifted = np.concatenate((t.heights[:, 1:], t.heights[:, -1:]), axis=1)
+    assert torch.equal(h, torch.from_numpy(shifted))
+    assert not np.array_equal(shifted, t.heights)
+
+
+def test_sample_around_plane_is_zero_and_bad_inputs_are_named(small):
+    plane = Terrain({"kind": "plane", "num_rows": 1, "num_cols": 1, "tile_size": 4.0, "border_width": 1.0})
+    anchors, yaw, offsets = torch.randn(3, 2, 2) * 5, torch.randn(3), torch.randn(4, 2)
+    index = torch.tensor([0, 1, 1, 0], dtype=torch.int32)
+    assert torch.equal(plane.sample_around(anchors, yaw, offsets, index), torch.zeros(3, 4))
+    with pytest.raises(ValueError, match="anchors_xy must be torch.float32"):
+        small.sample_around(anchors.double(), yaw, offsets, index)
+    with pytest.raises(ValueError, match="anchor_of_point must be torch.int32"):
+        small.sample_around(anchors, yaw, offsets, index.long())
+    with pytest.raises(ValueError, match=r"yaw must have shape \[N\]"):
+        small.sample_around(anchors, yaw[:2], offsets, index)
+    with pytest.raises(ValueError, match="anchor_of_point must have shape"):
+        small.sample_around(anchors, yaw, offsets, index[:3])
+    with pytest.raises(ValueError, match="out must have shape"):
+        small.sample_around(anchors, yaw, offsets, index, out=torch.empty(3, 5))
+    # an anchor index outside [0, A) cannot be checked on the host without a sync: NaN, never a stray read
+    h = small.sample_around(anchors, yaw, offsets, torch.tensor([0, 2, -1, 1], dtype=torch.int32))
+    assert torch.isnan(h[:, 1:3]).all() and torch.isfinite(h[:, [0, 3]]).all()

@@ -27,7 +27,7 @@ from faultloco.envs.commands import CommandManager
 from faultloco.envs.contacts import FootTimers
 from faultloco.envs.curriculum import TerrainCurriculum
 from faultloco.envs.faults import FaultManager
-from faultloco.envs.math import quat_rotate, quat_rotate_inverse, rotate_xy, yaw_of
+from faultloco.envs.math import quat_rotate, quat_rotate_inverse, yaw_of
 from faultloco.envs.terminations import time_out
 from faultloco.envs.observations import ObservationManager, foot_scan_points, pose_scan_points
 from faultloco.envs.randomization import DomainRandomizer
@@ -165,8 +165,13 @@ class FaultLocoEnv(VecEnv):
             torch.zeros(0, 2, device=dev)
         )
         self._foot_points = foot_scan_points().to(dev)
-        # one rotation by the base yaw for all three grids: the feet's, the pose scan's and the height scan's
-        self._all_scan_points = torch.cat((self._foot_points, self._pose_points, self._scan_points), dim=0)
+        # one terrain lookup (Terrain.sample_around) for all three grids, each point an offset rotated by the base
+        # yaw from an anchor: the feet's grids foot by foot (anchors 0..3), then the pose scan and the height scan
+        # around the base (anchor 4); without the height scan it is the prefix up to the pose scan
+        n_feet, base_points = len(self._i_foot_sites), torch.cat((self._pose_points, self._scan_points))
+        self._lookup_offsets = torch.cat((self._foot_points.repeat(n_feet, 1), base_points))
+        per_anchor = torch.tensor([len(self._foot_points)] * n_feet + [len(base_points)])
+        self._lookup_anchor = torch.arange(n_feet + 1).repeat_interleave(per_anchor).to(dev, torch.int32)
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
@@ -440,20 +445,19 @@ class FaultLocoEnv(VecEnv):
         s.hip_pos_w = sim.xpos[:, self._i_hips]
         s.thigh_pos_w = sim.xpos[:, self._i_thighs]
         s.com_pos_w = sim.subtree_com[:, self._base]
-        # one terrain lookup for the feet, the pose scan and the height scan (one set of kernels, not three)
+        # one terrain lookup (one kernel) for the feet, the pose scan and the height scan
         s.base_yaw = yaw_of(quat)
         n_foot, n_pose = self._foot_points.shape[0], self._pose_points.shape[0]
+        n_foot_points = foot_pos.shape[1] * n_foot
         with_scan = height_scan and self._scan_points.shape[0] > 0
-        points = self._all_scan_points if with_scan else self._all_scan_points[: n_foot + n_pose]
-        offsets = rotate_xy(points[None], s.base_yaw[:, None])  # [N, P, 2], yaw-aligned
-        foot_xy = (foot_pos[:, :, None, :2] + offsets[:, None, :n_foot]).flatten(1, 2)  # [N, 4 * n_foot, 2]
-        scan_xy = s.base_pos_w[:, None, :2] + offsets[:, n_foot:]
-        heights = self.terrain.height_at(torch.cat((foot_xy, scan_xy), dim=1))
-        n_feet = foot_pos.shape[1] * n_foot
-        s.foot_terrain_h = heights[:, :n_feet].unflatten(1, (-1, n_foot)).mean(-1)
-        s.pose_scan_h = heights[:, n_feet : n_feet + n_pose]
+        n_points = self._lookup_offsets.shape[0] if with_scan else n_foot_points + n_pose
+        anchors = torch.cat((foot_pos[..., :2], s.base_pos_w[:, None, :2]), dim=1)  # [N, 5, 2]: feet, then base
+        heights = self.terrain.sample_around(anchors, s.base_yaw, self._lookup_offsets[:n_points],
+                                             self._lookup_anchor[:n_points])
+        s.foot_terrain_h = heights[:, :n_foot_points].unflatten(1, (-1, n_foot)).mean(-1)
+        s.pose_scan_h = heights[:, n_foot_points : n_foot_points + n_pose]
         if with_scan:
-            s.height_scan_h = heights[:, n_feet + n_pose :]
+            s.height_scan_h = heights[:, n_foot_points + n_pose :]
 
         f = self.faults
         s.joint_health, s.leg_ok, s.num_legs_down = f.joint_health, f.leg_ok, f.num_legs_down

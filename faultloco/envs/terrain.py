@@ -61,6 +61,9 @@ from typing import Any
 import mujoco
 import numpy as np
 import torch
+import warp as wp
+
+from faultloco.envs.terrain_kernel import sample_around_kernel
 
 __all__ = [
     "SUB_TERRAIN_TYPES",
@@ -307,6 +310,35 @@ def _quantise(heights: np.ndarray, flat_scale: float) -> tuple[np.ndarray, float
     return data, z, zscale
 
 
+def _warp_view(t: torch.Tensor, dtype: type | None = None):
+    """Zero-copy Warp descriptor of ``t`` for a launch (cheaper to build than a ``wp.array``)."""
+    return wp.from_torch(t, dtype=dtype, return_ctype=True)
+
+
+def _check_sample_args(anchors_xy, yaw, offsets, anchor_of_point, out, device: torch.device) -> None:
+    """Shapes, dtypes and devices of :meth:`Terrain.sample_around`'s arguments; a ValueError names the first that
+    is off. Reads no tensor data (on a GPU that would sync): the values of ``anchor_of_point`` are checked in the
+    kernel."""
+    n = anchors_xy.shape[0] if anchors_xy.dim() == 3 else -1
+    p = offsets.shape[0] if offsets.dim() == 2 else -1
+    expected = {
+        "anchors_xy": (anchors_xy, torch.float32, "[N, A, 2]", anchors_xy.dim() == 3 and anchors_xy.shape[2] == 2),
+        "yaw": (yaw, torch.float32, "[N]", tuple(yaw.shape) == (n,)),
+        "offsets": (offsets, torch.float32, "[P, 2]", p >= 0 and offsets.shape[1] == 2),
+        "anchor_of_point": (anchor_of_point, torch.int32, "[P]", tuple(anchor_of_point.shape) == (p,)),
+    }
+    if out is not None:
+        expected["out"] = (out, torch.float32, "[N, P]", tuple(out.shape) == (n, p))
+    for name, (t, dtype, shape, shape_ok) in expected.items():
+        if t.dtype != dtype:
+            raise ValueError(f"sample_around: {name} must be {dtype}, got {t.dtype}")
+        if not shape_ok:
+            raise ValueError(f"sample_around: {name} must have shape {shape} (N={n}, P={p}), got {list(t.shape)}")
+        if t.device != device:
+            raise ValueError(f"sample_around: {name} on {t.device} but the terrain grid on {device}; "
+                             f"call terrain.to(device) once")
+
+
 def _allocate_columns(proportions: np.ndarray, num_cols: int) -> np.ndarray:
     """Column j gets the first sub-terrain whose cumulative proportion exceeds j/num_cols (IsaacLab rule)."""
     cum = np.cumsum(proportions / proportions.sum())
@@ -391,6 +423,7 @@ class Terrain:
 
         self.device = torch.device("cpu")
         self._grid = torch.from_numpy(self.heights.copy()).reshape(-1)  # flat [ny*nx]
+        self._wp_grid = None  # Warp view of _grid for sample_around, made on first use (Warp need not be loaded)
         self._make_lookup_consts()
 
         cx = (np.arange(R) + 0.5) * T - 0.5 * R * T
@@ -408,7 +441,24 @@ class Terrain:
         self._grid = self._grid.to(self.device)
         self.tile_origins_t = self.tile_origins_t.to(self.device)
         self._make_lookup_consts()
+        if self._wp_grid is not None:
+            self._bind_warp_grid()
         return self
+
+    def _torch_current_stream(self) -> wp.Stream:
+        """Torch's current stream on the grid's CUDA device, as a Warp stream, so the launch orders with the torch
+        ops around it. Inside ``FaultLocoEnv._capture`` that is Warp's current stream too, and it must be reused:
+        Warp keeps one record per stream handle, and a temporary ``wp.stream_from_torch`` of it would delete that
+        record (with the capture begun on it) when dropped."""
+        torch_stream = torch.cuda.current_stream(self.device)
+        current = wp.get_stream(self._wp_device)
+        return current if current.cuda_stream == torch_stream.cuda_stream else wp.stream_from_torch(torch_stream)
+
+    def _bind_warp_grid(self) -> None:
+        """The Warp view of the height grid on its device (zero-copy), and that Warp device, for the kernel."""
+        wp.init()  # a no-op once Warp is up (the simulation starts it); the lookup may come first in tests
+        self._wp_device = wp.device_from_torch(self.device)
+        self._wp_grid = wp.from_torch(self._grid)
 
     def _make_lookup_consts(self) -> None:
         """Constants of :meth:`height_at` per query dtype, made once on the device: a captured CUDA graph may
@@ -459,6 +509,47 @@ class Terrain:
         lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)
         upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)
         return torch.where(fx >= fy, lower, upper)
+
+    def sample_around(
+        self,
+        anchors_xy: torch.Tensor,
+        yaw: torch.Tensor,
+        offsets: torch.Tensor,
+        anchor_of_point: torch.Tensor,
+        out: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Heights ``[N, P]`` at ``anchors_xy[n, anchor_of_point[j]] + rotate_xy(offsets[j], yaw[n])``, in one Warp
+        kernel (:mod:`faultloco.envs.terrain_kernel`) instead of ~40 torch ops: the env's scans around its feet and
+        base.
+
+        Float32 only: ``anchors_xy`` ``[N, A, 2]``, ``yaw`` ``[N]``, ``offsets`` ``[P, 2]``, ``anchor_of_point``
+        int32 ``[P]`` with values in ``[0, A)`` (a point with another value gets NaN: checking on the host would
+        sync). Equal to :meth:`height_at` of those points to float32 rounding; writes into ``out`` ``[N, P]`` if
+        given. No host sync and no allocation with host data, so it can be recorded in a CUDA graph: on CUDA it
+        launches on torch's current stream, which orders it with the torch ops around it (and is the capture
+        stream while one records).
+        """
+        _check_sample_args(anchors_xy, yaw, offsets, anchor_of_point, out, self._grid.device)
+        n, p = anchors_xy.shape[0], offsets.shape[0]
+        if out is None:
+            out = torch.empty(n, p, dtype=torch.float32, device=anchors_xy.device)
+        if self.kind == "plane":
+            return out.zero_()
+        if self._wp_grid is None:
+            self._bind_warp_grid()
+        stream = self._torch_current_stream() if self.device.type == "cuda" else None
+        snap = 2.0 * torch.finfo(torch.float32).eps * max(self.nx, self.ny)  # height_at's, in cell units
+        wp.launch(
+            sample_around_kernel,
+            dim=(n, p),
+            inputs=[self._wp_grid, self.x0, self.y0, self.h, self.nx, self.ny, snap,
+                    _warp_view(anchors_xy.contiguous(), wp.vec2), _warp_view(yaw),
+                    _warp_view(offsets.contiguous(), wp.vec2), _warp_view(anchor_of_point)],
+            outputs=[_warp_view(out)],
+            device=self._wp_device,
+            stream=stream,
+        )
+        return out
 
     # ------------------------------------------------------------------------------------------------------
     def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain") -> mujoco.MjsGeom:
