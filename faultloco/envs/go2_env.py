@@ -405,7 +405,7 @@ class FaultLocoEnv(VecEnv):
     def _update_state(self, advance_timers: bool, height_scan: bool = True) -> None:
         """Refresh ``self.state`` from the simulation. ``height_scan=False`` leaves ``height_scan_h`` as it is:
         only observations read it, and they are computed after the post-reset pass, so the pass before the
-        rewards skips 169 of its 189 terrain lookups per robot."""
+        rewards skips 169 of its 221 terrain lookups per robot (4 feet x 9, the pose scan 16, the height scan 169)."""
         s, sim, ix = self.state, self.sim, self.index
         qpos, qvel = sim.qpos, sim.qvel
         quat = qpos[:, 3:7]
