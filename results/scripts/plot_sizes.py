@@ -20,6 +20,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 COLOURS = {"moe": "tab:blue", "mlp": "tab:orange"}
 
 
+def moe_and_mlp(path: str | pathlib.Path) -> dict[str, dict]:
+    """A compare.json of one MoE run against one MLP run -> {"moe"|"mlp": its run entry}."""
+    by_kind = {}
+    for run in json.loads(pathlib.Path(path).read_text())["runs"]:
+        by_kind["moe" if run["actor"].startswith("MoE") else "mlp"] = run
+    if set(by_kind) != {"moe", "mlp"}:
+        raise SystemExit(f"{path} must compare one MoE run with one MLP run")
+    return by_kind
+
+
 def load(entries: list[str]) -> tuple[list[str], dict[str, dict[str, dict]]]:
     """``size=path`` entries -> (sizes in order, {size: {"moe"|"mlp": run entry of compare.json}})."""
     sizes, table = [], {}
@@ -27,15 +37,8 @@ def load(entries: list[str]) -> tuple[list[str], dict[str, dict[str, dict]]]:
         size, sep, path = entry.partition("=")
         if not sep:
             raise SystemExit(f"plot_sizes.py: expected SIZE=compare.json, got {entry!r}")
-        runs = json.loads(pathlib.Path(path).read_text())["runs"]
-        by_kind = {}
-        for run in runs:
-            kind = "moe" if run["actor"].startswith("MoE") else "mlp"
-            by_kind[kind] = run
-        if set(by_kind) != {"moe", "mlp"}:
-            raise SystemExit(f"plot_sizes.py: {path} must compare one MoE run with one MLP run")
         sizes.append(size)
-        table[size] = by_kind
+        table[size] = moe_and_mlp(path)
     return sizes, table
 
 
