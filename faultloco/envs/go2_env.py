@@ -172,6 +172,8 @@ class FaultLocoEnv(VecEnv):
         self._lookup_offsets = torch.cat((self._foot_points.repeat(n_feet, 1), base_points))
         per_anchor = torch.tensor([len(self._foot_points)] * n_feet + [len(base_points)])
         self._lookup_anchor = torch.arange(n_feet + 1).repeat_interleave(per_anchor).to(dev, torch.int32)
+        self._lookup_feet_end = n_feet * len(self._foot_points)  # the feet's points, then the pose scan's
+        self._lookup_pose_end = self._lookup_feet_end + len(self._pose_points)  # then the height scan's
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
@@ -447,17 +449,15 @@ class FaultLocoEnv(VecEnv):
         s.com_pos_w = sim.subtree_com[:, self._base]
         # one terrain lookup (one kernel) for the feet, the pose scan and the height scan
         s.base_yaw = yaw_of(quat)
-        n_foot, n_pose = self._foot_points.shape[0], self._pose_points.shape[0]
-        n_foot_points = foot_pos.shape[1] * n_foot
-        with_scan = height_scan and self._scan_points.shape[0] > 0
-        n_points = self._lookup_offsets.shape[0] if with_scan else n_foot_points + n_pose
+        feet_end, pose_end = self._lookup_feet_end, self._lookup_pose_end
+        n_points = self._lookup_offsets.shape[0] if height_scan else pose_end
         anchors = torch.cat((foot_pos[..., :2], s.base_pos_w[:, None, :2]), dim=1)  # [N, 5, 2]: feet, then base
         heights = self.terrain.sample_around(anchors, s.base_yaw, self._lookup_offsets[:n_points],
                                              self._lookup_anchor[:n_points])
-        s.foot_terrain_h = heights[:, :n_foot_points].unflatten(1, (-1, n_foot)).mean(-1)
-        s.pose_scan_h = heights[:, n_foot_points : n_foot_points + n_pose]
-        if with_scan:
-            s.height_scan_h = heights[:, n_foot_points + n_pose :]
+        s.foot_terrain_h = heights[:, :feet_end].unflatten(1, (foot_pos.shape[1], -1)).mean(-1)
+        s.pose_scan_h = heights[:, feet_end:pose_end]
+        if height_scan:
+            s.height_scan_h = heights[:, pose_end:]
 
         f = self.faults
         s.joint_health, s.leg_ok, s.num_legs_down = f.joint_health, f.leg_ok, f.num_legs_down
