@@ -389,12 +389,16 @@ def test_every_robot_collider_takes_its_own_friction_on_the_ground():
 
 
 def test_robots_spawn_at_their_tile_centre(rough_env):
-    """The reference resets the base to its terrain origin (the tile centre) with a random yaw and no xy offset."""
+    """The reference resets the base to its terrain origin (the tile centre), at the init height above the ground
+    there, with a random yaw and no xy offset."""
     env = rough_env
     env.reset()
     origin = env.terrain.tile_origins_t[env.curriculum.levels, env.curriculum.cols][:, :2]
     torch.testing.assert_close(env.sim.qpos[:, :2], origin)
     torch.testing.assert_close(env.spawn_xy, origin)
+    # at the terrain's height under them (the spawn lookup is the Warp sampler; height_at is the torch reference)
+    ground = env.terrain.height_at(origin.double()).float()
+    torch.testing.assert_close(env.sim.qpos[:, 2], ground + env.init_height, atol=1e-5, rtol=0)
 
 
 def test_heightfield_blocks_pass_fewer_pairs_and_leave_the_physics_alone():

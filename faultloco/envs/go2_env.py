@@ -174,6 +174,10 @@ class FaultLocoEnv(VecEnv):
         self._lookup_anchor = torch.arange(n_feet + 1).repeat_interleave(per_anchor).to(dev, torch.int32)
         self._lookup_feet_end = n_feet * len(self._foot_points)  # the feet's points, then the pose scan's
         self._lookup_pose_end = self._lookup_feet_end + len(self._pose_points)  # then the height scan's
+        # the spawn height through the same kernel: one point per env, at its anchor (about 30 torch ops less)
+        self._spawn_offset = torch.zeros(1, 2, device=dev)
+        self._spawn_anchor = torch.zeros(1, dtype=torch.int32, device=dev)
+        self._spawn_yaw = torch.zeros(n, device=dev)
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""
@@ -506,7 +510,7 @@ class FaultLocoEnv(VecEnv):
         origin = self.terrain.tile_origins_t[self.curriculum.levels, self.curriculum.cols]
         offset = torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1
         xy = origin[:, :2] + offset * self.spawn_xy_range
-        ground = self.terrain.height_at(xy)
+        ground = self.terrain.sample_around(xy[:, None], self._spawn_yaw, self._spawn_offset, self._spawn_anchor)[:, 0]
         yaw = (torch.rand(self.num_envs, device=self.device, generator=self.generator) * 2 - 1) * math.pi
         qpos = self._qpos_home.expand(self.num_envs, -1).clone()
         qpos[:, 0:2] = xy
