@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 
 from faultloco.envs import make_env
+from faultloco.envs.packed_log import PackedLog
 
 # Per-step outputs may be fresh tensors: the graph returns them, nothing reads them at the next step's start.
 OUTPUT_ATTRS = {"state", "_obs", "extras", "_graph_out"}
@@ -72,22 +73,29 @@ def test_replayed_step_outputs_are_not_overwritten_by_the_next_step(flat_env):
     whose graph writes into static buffers, must hand out copies (else the storage gets the next obs)."""
     env = flat_env
     actions = torch.zeros(env.num_envs, env.num_actions)
-    static = tuple(x.clone() for x in env.step(actions)[:3])  # the graph's static output buffers
+    obs0, rewards0, dones0, extras0 = env.step(actions)
+    static = tuple(x.clone() for x in (obs0, rewards0, dones0))  # the graph's static output buffers
+    static_log = PackedLog(extras0["log"])
 
     def post() -> None:
-        for dst, src in zip(static, env._post_physics()[:3]):
+        obs, rewards, dones, extras = env._post_physics()
+        for dst, src in zip(static, (obs, rewards, dones)):
             dst.copy_(src)
+        static_log.buffer.copy_(PackedLog(extras["log"]).buffer)
 
     env._actions_in = torch.zeros_like(actions)
     env._graph = (_Replay(lambda: env._pre_physics(env._actions_in)), _Replay(post))
     env._graph_out = (*static, {"time_outs": torch.zeros(env.num_envs, dtype=torch.bool), "log": {}})
+    env._graph_log = static_log
     try:
         gen = torch.Generator().manual_seed(0)
-        obs, rewards, dones, _ = env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
-        kept = obs.clone(), rewards.clone(), dones.clone()
+        obs, rewards, dones, extras = env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+        kept = obs.clone(), rewards.clone(), dones.clone(), {k: v.clone() for k, v in extras["log"].items()}
+        assert list(extras["log"]) == list(extras0["log"])  # every entry, in the eager step's order
         env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
         assert not torch.equal(static[0]["policy"], kept[0]["policy"])  # the static buffers did move on
         assert all(torch.equal(obs[k], kept[0][k]) for k in obs.keys())
         assert torch.equal(rewards, kept[1]) and torch.equal(dones, kept[2])
+        assert all(torch.equal(extras["log"][k], kept[3][k]) for k in kept[3])
     finally:
-        env._graph, env._eager_steps = None, 0
+        env._graph, env._graph_log, env._eager_steps = None, None, 0

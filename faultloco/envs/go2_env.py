@@ -30,6 +30,7 @@ from faultloco.envs.faults import FaultManager
 from faultloco.envs.math import quat_rotate, quat_rotate_inverse, yaw_of
 from faultloco.envs.terminations import time_out
 from faultloco.envs.observations import ObservationManager, foot_scan_points, pose_scan_points
+from faultloco.envs.packed_log import PackedLog
 from faultloco.envs.randomization import DomainRandomizer
 from faultloco.envs.rewards import RewardManager
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
@@ -89,6 +90,7 @@ class FaultLocoEnv(VecEnv):
         self.common_step_counter = 0
         self._use_env_graph = self.device.type == "cuda" and bool(env_cfg.get("cuda_graph", True))
         self._graph = None
+        self._graph_log: PackedLog | None = None  # the captured step's log, copied out once per step
         self._eager_steps = 0
         self._reset_all()
 
@@ -237,7 +239,7 @@ class FaultLocoEnv(VecEnv):
         if env_ids is not None:
             mask = torch.zeros_like(mask)
             mask[torch.as_tensor(env_ids, device=self.device)] = True
-        self._graph, self._eager_steps = None, 0  # eager code rebinds buffers the captured graph holds
+        self._graph, self._graph_log, self._eager_steps = None, None, 0  # eager code rebinds buffers the graph holds
         self.extras = {"log": {}}
         self._reset_envs(mask, None)
         self.sim.refresh()
@@ -261,7 +263,7 @@ class FaultLocoEnv(VecEnv):
             self._graph[1].replay()
             obs, rewards, dones, extras = self._graph_out
             obs, rewards, dones = obs.clone(), rewards.clone(), dones.clone()
-            extras = {"time_outs": extras["time_outs"].clone(), "log": {k: v.clone() for k, v in extras["log"].items()}}
+            extras = {"time_outs": extras["time_outs"].clone(), "log": self._graph_log.unpack()}
         else:
             self._pre_physics(actions.to(self.device))
             self.sim.step()
@@ -351,7 +353,12 @@ class FaultLocoEnv(VecEnv):
         self._actions_in = torch.zeros(self.num_envs, self.num_actions, device=self.device)
         self._wp_graphs = []
         pre, _ = self._capture(lambda: self._pre_physics(self._actions_in))
-        post, out = self._capture(self._post_physics)
+
+        def post_physics():
+            out = self._post_physics()
+            return out, PackedLog(out[3]["log"])  # stacked inside the graph, so a step copies it out once
+
+        post, (out, self._graph_log) = self._capture(post_physics)
         self._graph, self._graph_out = (pre, post), out
 
     # ------------------------------------------------------------------ actions and actuators

@@ -121,5 +121,6 @@ class TerminationManager:
 
     @staticmethod
     def log(flags: dict[str, torch.Tensor], done: torch.Tensor) -> dict[str, torch.Tensor]:
-        """'Episode_Termination/<name>': number of finished envs ended by each term (0-d tensors)."""
-        return {f"Episode_Termination/{n}": (f & done).sum() for n, f in flags.items()}
+        """'Episode_Termination/<name>': number of finished envs ended by each term (0-d float32, as
+        every other log entry, so that a captured step stacks them all into one tensor)."""
+        return {f"Episode_Termination/{n}": (f & done).sum(dtype=torch.float32) for n, f in flags.items()}
