@@ -116,6 +116,23 @@ def test_history_is_oldest_first_and_filled_at_reset():
     assert slots(m.compute(s), 0) == [7.0, 7.0, 7.0, 7.0, 8.0]
 
 
+def test_groups_sharing_a_history_block_see_what_each_would_see_alone():
+    """The policy's and the critic's proprioceptive history is one buffer, pushed once per step: each group still
+    gets exactly what a manager of that group alone gives, across steps and a reset."""
+    cfg = obs_cfg()
+    full = manager(cfg=cfg, noise_enabled=False)
+    assert full.groups["policy"].blocks[1].buffer is full.groups["critic"].blocks[1].buffer
+    alone = {g: manager(cfg={**cfg, "groups": {g: cfg["groups"][g]}}, noise_enabled=False) for g in ("policy", "critic")}
+    for step in range(7):
+        if step == 4:
+            for m in (full, *alone.values()):
+                m.reset(torch.tensor([True, False]))
+        s = varied_state(full, seed=step)
+        td = full.compute(s)
+        for g, m in alone.items():
+            torch.testing.assert_close(td[g], m.compute(s)[g], rtol=0, atol=0)
+
+
 def test_first_compute_fills_history_with_current_frame():
     m = manager(noise_enabled=False)
     s = state_for(m)

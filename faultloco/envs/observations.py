@@ -299,6 +299,7 @@ class ObservationManager:
         noise_table = self._parse_noise(cfg.get("noise") or {})
         probe = StepState.zeros(1, self.device, height_scan_dim=self.height_scan_dim)
         self._term_dims: dict[str, int] = {}
+        self._blocks: dict[tuple[tuple[str, ...], int], _Block] = {}  # groups with the same block share it
         self.groups = {name: self._parse_group(name, g, probe) for name, g in (cfg.get("groups") or {}).items()}
         self._setup_noise(noise_table)
         self._fill = torch.ones(num_envs, dtype=torch.bool, device=self.device)
@@ -358,12 +359,19 @@ class ObservationManager:
             if history < 1:
                 raise ValueError(f"{where}.blocks[{i}]: history must be >= 1, got {history}")
             if terms:
-                dims = [self._term_dim(t, probe) for t in terms]
-                blocks.append(_Block(terms, dims, history))
-        for blk in blocks:
-            if blk.history > 1:
-                blk.buffer = torch.zeros(self.num_envs, blk.history, blk.frame_dim, device=self.device)
+                blocks.append(self._block(terms, history, probe))
         return _Group(blocks=blocks, noise=bool(g.get("noise", False)))
+
+    def _block(self, terms: list[str], history: int, probe: StepState) -> _Block:
+        """The block of these terms and history, shared by every group that has it (the policy's and the
+        critic's proprioceptive history): one history buffer, pushed once per step."""
+        key = (tuple(terms), history)
+        if key not in self._blocks:
+            blk = _Block(terms, [self._term_dim(t, probe) for t in terms], history)
+            if history > 1:
+                blk.buffer = torch.zeros(self.num_envs, history, blk.frame_dim, device=self.device)
+            self._blocks[key] = blk
+        return self._blocks[key]
 
     def _term_dim(self, name: str, probe: StepState) -> int:
         """Width of a term, found once by evaluating it on a 1-env neutral state."""
@@ -415,22 +423,24 @@ class ObservationManager:
         return fn(s, **self._params.get(name, {}))
 
     def _block_value(self, b: _Block, values: dict[str, torch.Tensor]) -> torch.Tensor:
-        """This step's block vector; pushes the frame into the history (filled with it right after a reset)."""
-        frame = torch.cat([values[t] for t in b.terms], dim=-1)
+        """This step's block vector; pushes the frame into the history (filled with it right after a reset).
+        A one-term block without history is the term itself: the group's concatenation copies it."""
+        frame = values[b.terms[0]] if len(b.terms) == 1 else torch.cat([values[t] for t in b.terms], dim=-1)
         if b.buffer is None:
             return frame
         shifted = torch.cat((b.buffer[:, 1:], frame[:, None]), dim=1)
-        b.buffer.copy_(torch.where(self._fill[:, None, None], frame[:, None].expand_as(shifted), shifted))
+        torch.where(self._fill[:, None, None], frame[:, None].expand_as(shifted), shifted, out=b.buffer)
         return b.buffer.reshape(self.num_envs, -1)
 
     def _noise(self, g: _Group) -> torch.Tensor:
         """Fresh white noise for every component (and history slot) plus the episode bias."""
         white = torch.randn(self.num_envs, g.noise_std.numel(), generator=self.generator, device=self.device)
-        return white * g.noise_std + self._bias[:, g.bias_cols]
+        return torch.addcmul(self._bias[:, g.bias_cols], white, g.noise_std)
 
     def compute(self, s: StepState) -> TensorDict:
         """All groups for state `s` as a TensorDict with batch size [N]."""
         values: dict[str, torch.Tensor] = {}
+        blocks: dict[int, torch.Tensor] = {}  # a shared block is pushed once, then read by every group
         out: dict[str, torch.Tensor] = {}
         for name, g in self.groups.items():
             if g.label is not None:
@@ -440,7 +450,9 @@ class ObservationManager:
                 for t in b.terms:
                     if t not in values:
                         values[t] = self._eval(t, s)
-            vec = torch.cat([self._block_value(b, values) for b in g.blocks], dim=-1)
+                if id(b) not in blocks:
+                    blocks[id(b)] = self._block_value(b, values)
+            vec = torch.cat([blocks[id(b)] for b in g.blocks], dim=-1)
             out[name] = vec + self._noise(g) if (g.noise and self.noise_enabled) else vec
         self._fill.zero_()
         return TensorDict(out, batch_size=[self.num_envs], device=self.device)
@@ -456,7 +468,8 @@ class ObservationManager:
         self._redraw_bias(mask)
 
     def get_state(self) -> dict[str, torch.Tensor]:
-        """History buffers, refill flags and episode biases, for exact resume."""
+        """History buffers, refill flags and episode biases, for exact resume. A block shared by groups is saved
+        under each group's key, as when every group had its own buffer, so older saved states still load."""
         state = {"fill": self._fill.clone(), "bias": self._bias.clone()}
         for name, g in self.groups.items():
             for i, b in enumerate(g.blocks):
