@@ -54,6 +54,16 @@ def test_bad_inputs_are_clear_errors():
         make_env("go2_flat", 2, "cpu", **{"sim.njmaxx": 10})
     with pytest.raises(ValueError, match="Mars"):
         make_env("go2_flat", 2, "cpu", **{"faults.set": [{"pattern": "Mars", "weight": 1.0}]})
+    with pytest.raises(ValueError, match="env.compile_rewards must be true, false or auto, got 'yes'"):
+        make_env("go2_flat", 2, "cpu", **{"env.compile_rewards": "yes"})
+
+
+def test_rewards_compile_by_default_only_on_cuda(flat_env):
+    """env.compile_rewards: auto (the shipped setting) fuses the reward terms on CUDA only; CPU stays eager."""
+    assert flat_env.cfg["env"]["compile_rewards"] == "auto"
+    assert not flat_env.rewards.compiled
+    assert flat_env._reward_compile_args("auto") == {"compile_terms": False, "compile_fallback": True}
+    assert flat_env._reward_compile_args(True) == {"compile_terms": True, "compile_fallback": False}
 
 
 def _rollout(env, steps, seed):

@@ -497,3 +497,26 @@ def test_compiled_terms_match_eager(rough_env):
         torch.testing.assert_close(r_compiled, r_eager, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(compiled.step_terms, eager.step_terms, rtol=1e-5, atol=1e-5)
     assert compiled.names == eager.names
+
+
+def test_a_failed_compile_falls_back_to_eager_only_when_asked(rough_env, monkeypatch):
+    """env.compile_rewards: auto warns and evaluates the terms eagerly if torch.compile fails; true raises."""
+    from faultloco.config import load_named
+
+    def broken_compile(fn, **kwargs):
+        def run(*a, **k):
+            raise RuntimeError("no compiler here")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    cfg = load_named("task", "go2_rough")["rewards"]
+    n, dt = rough_env.num_envs, rough_env.step_dt
+    eager = RewardManager(cfg, n, "cpu", dt)
+    auto = RewardManager(cfg, n, "cpu", dt, compile_terms=True, compile_fallback=True)
+    with pytest.warns(UserWarning, match="no compiler here"):
+        r_auto = auto.compute(rough_env.state)
+    assert not auto.compiled
+    torch.testing.assert_close(r_auto, eager.compute(rough_env.state), rtol=0, atol=0)
+    strict = RewardManager(cfg, n, "cpu", dt, compile_terms=True)
+    with pytest.raises(RuntimeError, match="no compiler here"):
+        strict.compute(rough_env.state)

@@ -50,7 +50,7 @@ env:
   # H200: the replay stays as close to the eager step as a second eager run does (docs/benchmarks.md).
   cuda_graph: true
   base_velocity_point: com   # com: the base COM's velocity, IsaacLab's root_lin_vel_b (the reference); origin: the base frame's origin (runs before the fifteenth session)
-  compile_rewards: false     # torch.compile the 25 reward terms into fused kernels (H100: env step +1.9 %, first step +15 s)
+  compile_rewards: auto      # torch.compile the reward terms into fused kernels: auto = on CUDA only (H100: env step +2 %, first step +15-25 s), true, false
   seed: 42
 
 robot:

@@ -155,7 +155,7 @@ class FaultLocoEnv(VecEnv):
         self.observations = ObservationManager(cfg.get("observations", {}), n, dev, self.num_experts, generator=g)
         self.rewards = RewardManager(
             cfg.get("rewards", {}), n, dev, self.step_dt, episode_length_s=self.max_episode_length * self.step_dt,
-            compile_terms=bool(cfg.get("env", {}).get("compile_rewards", False)),
+            **self._reward_compile_args(cfg.get("env", {}).get("compile_rewards", "auto")),
         )
         self.randomizer = DomainRandomizer(cfg.get("randomization", {}), n, dev, g, self._nominal_parameters())
         # set_const's constants follow the armature the resets draw, every so many steps (a refresh is about 300
@@ -180,6 +180,16 @@ class FaultLocoEnv(VecEnv):
         self._spawn_offset = torch.zeros(1, 2, device=dev)
         self._spawn_anchor = torch.zeros(1, dtype=torch.int32, device=dev)
         self._spawn_yaw = torch.zeros(n, device=dev)
+
+    def _reward_compile_args(self, setting) -> dict:
+        """env.compile_rewards: true (compile, and raise if it fails), false, or auto (the default: compile on
+        CUDA, where the fused terms save about 0.3 ms of each captured step; eager, with a warning, if the
+        compile fails; never on CPU, where it would only add the compile)."""
+        if setting not in (True, False, "auto"):
+            raise ValueError(f"env.compile_rewards must be true, false or auto, got {setting!r}")
+        if setting == "auto":
+            return {"compile_terms": self.device.type == "cuda", "compile_fallback": True}
+        return {"compile_terms": setting, "compile_fallback": False}
 
     def _nominal_parameters(self) -> dict:
         """Nominal values the randomizer scales: masses of the 13 massive bodies, base COM, joint physics."""

@@ -10,6 +10,7 @@ Names follow the brief; where the original code name differs it is given in the 
 from __future__ import annotations
 
 import inspect
+import warnings
 from collections.abc import Callable
 
 import torch
@@ -363,9 +364,12 @@ class RewardManager:
         dt: float,
         episode_length_s: float = 20.0,
         compile_terms: bool = False,
+        compile_fallback: bool = False,
     ):
         """``compile_terms``: evaluate the weighted terms through ``torch.compile`` (one graph, no breaks allowed),
-        which fuses the terms' elementwise ops into a few generated kernels; compiled on the first step."""
+        which fuses the terms' elementwise ops into a few generated kernels; compiled on the first step.
+        ``compile_fallback``: if that compile fails, warn and evaluate them eagerly instead of raising (for the
+        default ``auto`` setting, where the user did not ask for the compile)."""
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.dt = float(dt)
@@ -378,6 +382,9 @@ class RewardManager:
         """Weighted, gated, dt-scaled value of each active term at the last step [N, T]."""
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=self.device)
         """Number of (env, term) entries zeroed because they were NaN/inf, since construction."""
+        self.compiled = compile_terms
+        """Whether the terms run through torch.compile (False again after a fallback)."""
+        self._compile_fallback = compile_fallback
         self._weighted_terms = (
             torch.compile(self._eval_weighted_terms, dynamic=False, fullgraph=True) if compile_terms
             else self._eval_weighted_terms
@@ -418,9 +425,20 @@ class RewardManager:
         # one stack and one multiply for all terms (a per-term scale-and-store is two kernels per term on the GPU)
         return torch.stack([fn(s, **params) for fn, params in zip(self._fns, self._params)], dim=-1) * gain
 
+    def _terms(self, s: StepState) -> torch.Tensor:
+        if not (self.compiled and self._compile_fallback):
+            return self._weighted_terms(s)
+        try:
+            return self._weighted_terms(s)
+        except Exception as e:  # noqa: BLE001 - any compiler failure: the eager terms are the same function
+            warnings.warn(f"torch.compile of the reward terms failed ({type(e).__name__}: {e}); evaluating them "
+                          f"eagerly (set env.compile_rewards=false to skip the attempt)", stacklevel=2)
+            self.compiled, self._weighted_terms = False, self._eval_weighted_terms
+            return self._weighted_terms(s)
+
     def compute(self, s: StepState) -> torch.Tensor:
         """Total reward [N] of this step; updates episode sums and `step_terms`."""
-        terms = self._weighted_terms(s)
+        terms = self._terms(s)
         finite = torch.isfinite(terms)
         self.nonfinite_count += (~finite).sum()
         self.step_terms.copy_(terms.masked_fill_(~finite, 0.0))
