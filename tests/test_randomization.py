@@ -95,6 +95,16 @@ def test_startup_terms_stay_and_reset_terms_redraw():
     assert (r2.sample_reset(mask)["body_friction"][mask] != f0[mask]).all()
 
 
+def test_reset_values_are_the_full_values_without_the_startup_fields():
+    """values(include_startup=False), what the env's per-step resets read: every field of values() except the
+    masses, inertia scales and COM, which only the startup writes into the model; the same tensors' values."""
+    r = make(n=100)
+    r.redraw_reset(torch.arange(100) < 30)
+    full, reset = r.values(), r.values(include_startup=False)
+    assert set(full) - set(reset) == {"body_mass", "body_inertia_scale", "base_com"}
+    assert all(torch.equal(reset[k], full[k]) for k in reset)
+
+
 def test_push_timer_fires_at_the_right_steps():
     n, dt = 500, 0.02
     r = make(n=n)

@@ -417,9 +417,8 @@ class FaultManager:
         kind = self.class_kind_ids[self.pattern][:, None]
         passive = failed & (kind != FAULT_KINDS.index("weak"))
         weak = failed & (kind == FAULT_KINDS.index("weak"))
-        one = torch.ones((), device=self.device)
-        weak_mult = torch.where(weak, self.weak_factor[:, None], one)
-        self.joint_health.copy_((~failed).float())
+        weak_mult = torch.where(weak, self.weak_factor[:, None], 1.0)
+        self.joint_health.copy_(~failed)  # copy_ casts to float: no separate conversion kernel
         self.kp_mult.copy_(torch.where(passive, 0.0, weak_mult))
         self.kd_mult.copy_(self.kp_mult)
         self.torque_mult.copy_(weak_mult)
@@ -427,9 +426,8 @@ class FaultManager:
         self.leg_ok.copy_((~failed).view(-1, len(JOINT_TYPES), NUM_LEGS).all(dim=1))
         self.num_legs_down.copy_((~self.leg_ok).sum(dim=1))
         self.episode_expert.copy_(self.class_experts[self.pattern])
-        self.expert.copy_(torch.where(self.started, self.episode_expert, torch.zeros_like(self.expert)))
-        healthy = torch.full_like(self.pattern, max(self.healthy_class, 0))
-        self.fault_class.copy_(torch.where(self.started, self.pattern, healthy))
+        self.expert.copy_(torch.where(self.started, self.episode_expert, 0))  # scalars: no fill kernels
+        self.fault_class.copy_(torch.where(self.started, self.pattern, max(self.healthy_class, 0)))
 
     # ---------------------------------------------------------------- env helpers
     def apply_actuator(

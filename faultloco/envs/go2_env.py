@@ -396,7 +396,7 @@ class FaultLocoEnv(VecEnv):
 
     def _apply_randomization(self, mask: torch.Tensor, startup: bool) -> None:
         """Write the randomizer's per-env values into the model (masses/COM/friction only at startup)."""
-        v = self.randomizer.values()
+        v = self.randomizer.values(include_startup=startup)
         f, m = self.sim.model_fields, mask.unsqueeze(-1)
         if startup:
             ix = self.index
@@ -542,7 +542,7 @@ class FaultLocoEnv(VecEnv):
             buf.masked_fill_(m, 0.0)
         self.episode_length.masked_fill_(mask, 0)
         self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
-        self.randomizer.sample_reset(mask)
+        self.randomizer.redraw_reset(mask)
         self._apply_randomization(mask, startup=False)
         self._write_actuator_gains()  # every env: new episodes' gains and this step's fault onsets
         self.commands.reset(mask)

@@ -101,7 +101,7 @@ class DomainRandomizer:
         self._draw_terms(everyone, "startup")
         if self._on("push"):
             self.push_time_left_s.copy_(self._uniform((num_envs,), self.cfg["push"]["interval_s"]))
-        self.sample_reset(everyone)
+        self.redraw_reset(everyone)
 
     # ---------------------------------------------------------------- setup
     def _check_modes(self) -> None:
@@ -198,8 +198,8 @@ class DomainRandomizer:
                 self.draws[key].copy_(torch.where(m, value, self.draws[key]))
 
     # ---------------------------------------------------------------- public
-    def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Redraw reset-mode terms and the action bias of masked envs (not the push timer); returns ``values()``."""
+    def redraw_reset(self, mask: torch.Tensor) -> None:
+        """Redraw reset-mode terms and the action bias of masked envs (not the push timer)."""
         mask = mask.to(self.device)
         self._draw_terms(mask, "reset")
         if self._on("action_noise"):
@@ -207,25 +207,31 @@ class DomainRandomizer:
                 self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
             )
             self.action_bias.copy_(torch.where(mask[:, None], bias, self.action_bias))
+
+    def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """:meth:`redraw_reset`, then ``values()``."""
+        self.redraw_reset(mask)
         return self.values()
 
-    def values(self) -> dict[str, torch.Tensor]:
+    def values(self, include_startup: bool = True) -> dict[str, torch.Tensor]:
         """Per-env parameters for the model/data (all envs; absolute values where a nominal exists).
 
         Always: body_friction [N], foot_friction [N,4], base_com_offset [N,3], kp_scale / kd_scale /
         joint_*_scale [N,12], torque_delay [N] long, ext_force_b / ext_torque_b [N,3].
         With the matching nominal: body_mass [N,B], body_inertia_scale [N,B] (= mass ratio, for the
         inertia), base_com [N,3], joint_frictionloss / joint_damping / joint_armature / kp / kd [N,12].
+        ``include_startup=False`` leaves out body_mass, body_inertia_scale and base_com, which the env writes
+        into the model only at startup: the per-step resets need not compute them.
         """
         d, nom = self.draws, self.nominal
         out = dict(d)
-        if "body_mass" in nom:
+        if "body_mass" in nom and include_startup:
             add = torch.zeros_like(d["link_mass_scale"])
             add[:, nom["base_body_index"]] = d["base_mass_add"]
             mass = ((nom["body_mass"] + add) * d["link_mass_scale"]).clamp(min=1e-3)
             out["body_mass"] = mass
             out["body_inertia_scale"] = mass / nom["body_mass"].clamp(min=1e-9)
-        if "base_com" in nom:
+        if "base_com" in nom and include_startup:
             out["base_com"] = nom["base_com"] + d["base_com_offset"]
         for key, scale in (("joint_frictionloss", "joint_friction_scale"), ("joint_damping", "joint_damping_scale"),
                            ("joint_armature", "joint_armature_scale"), ("kp", "kp_scale"), ("kd", "kd_scale")):
