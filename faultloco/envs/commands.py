@@ -13,6 +13,7 @@ import torch
 
 from faultloco.config import merge_defaults as _merge
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.inplace import masked_assign
 
 _DEFAULTS = {
     "ranges": {"lin_vel_x": [-0.3, 0.3], "lin_vel_y": [-0.25, 0.25], "ang_vel_z": [-0.3, 0.3]},
@@ -77,14 +78,14 @@ class CommandManager:
         """New command for the masked envs (episode start); the others keep theirs, stand window included (the
         env resets a mask every step, so touching unmasked envs here would undo the window)."""
         mask = mask.to(self.device)
-        self.sampled.copy_(torch.where(mask[:, None], self._sample(), self.sampled))
+        masked_assign(self.sampled, mask[:, None], self._sample())
         self._publish(torch.zeros_like(mask), envs=mask)
 
     def update(self, episode_length: torch.Tensor) -> torch.Tensor:
         """Advance the schedule at episode step t [N]; returns ``commands``."""
         t = episode_length.to(self.device)
         due = (t[:, None] == self.resample_steps).any(dim=1)
-        self.sampled.copy_(torch.where(due[:, None], self._sample(), self.sampled))
+        masked_assign(self.sampled, due[:, None], self._sample())
         self._publish((t >= self.stand_start) & (t < self.stand_end))
         return self.commands
 

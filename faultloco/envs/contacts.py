@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.inplace import masked_assign
 
 
 class FootTimers:
@@ -27,13 +28,13 @@ class FootTimers:
     def update(self, contact: torch.Tensor, foot_z: torch.Tensor) -> None:
         """Advance the swing peak by one policy step: the running max of foot z while airborne (``contact``
         [N,4] false), the current z in stance."""
-        self.swing_peak_z.copy_(torch.where(contact, foot_z, torch.maximum(self.swing_peak_z, foot_z)))
+        torch.where(contact, foot_z, torch.maximum(self.swing_peak_z, foot_z), out=self.swing_peak_z)
 
     def reset(self, mask: torch.Tensor, foot_z: torch.Tensor) -> None:
         m = mask.unsqueeze(-1)
         for t in (self.air_time, self.contact_time, self.last_air_time, self.last_contact_time):
             t.masked_fill_(m, 0.0)
-        self.swing_peak_z.copy_(torch.where(m, foot_z, self.swing_peak_z))
+        masked_assign(self.swing_peak_z, m, foot_z)
 
     _STATE = ("air_time", "contact_time", "last_air_time", "last_contact_time", "swing_peak_z")
 

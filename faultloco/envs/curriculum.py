@@ -32,6 +32,7 @@ import torch
 
 from faultloco.envs.faults import EXPERT_NAMES, canonical_name
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.inplace import masked_assign
 
 MODES = ("game", "tracking", "random_capped", "fixed")
 
@@ -125,14 +126,14 @@ class TerrainCurriculum:
     ) -> torch.Tensor:
         """Initial levels for masked envs: uniform in [0, min(max_init_level, cap)]."""
         cap = torch.clamp(self.caps(expert, fault_class), max=self.max_init_level)
-        self.levels.copy_(torch.where(mask.to(self.device), self._uniform_upto(cap), self.levels))
+        masked_assign(self.levels, mask.to(self.device), self._uniform_upto(cap))
         return self.levels
 
     # -- the commanded path (tracking mode) ---------------------------------------------------------------
     def start_paths(self, mask: torch.Tensor, yaw: torch.Tensor) -> None:
         """Start the masked envs' commanded paths at their spawn heading ``yaw`` [N] (rad)."""
         self.path_xy.masked_fill_(mask.unsqueeze(-1), 0.0)
-        self.path_yaw.copy_(torch.where(mask, yaw, self.path_yaw))
+        masked_assign(self.path_yaw, mask, yaw)
 
     def advance_paths(self, command: torch.Tensor, dt: float) -> None:
         """Integrate one step of the base-frame command ``[vx, vy, wz]`` [N, 3] along the commanded heading (only
@@ -174,7 +175,7 @@ class TerrainCurriculum:
             new = self._capped(self.levels + self.verdicts(distance, command_speed, episode_length_s, time_out), cap)
         else:
             new = torch.minimum(self.levels, cap)
-        self.levels.copy_(torch.where(mask.to(self.device), new, self.levels))
+        masked_assign(self.levels, mask.to(self.device), new)
         return self.levels
 
     def verdicts(

@@ -32,6 +32,7 @@ import yaml
 
 from faultloco.config import merge_defaults as _merge
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.inplace import masked_assign
 
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_TYPES = ("hip", "thigh", "calf")
@@ -393,20 +394,20 @@ class FaultManager:
         """
         mask = mask.to(self.device)
         if self.cfg["resample_on_reset"] or self._fixed_class is not None:
-            self.pattern.copy_(torch.where(mask, self._sample_classes(), self.pattern))
+            masked_assign(self.pattern, mask, self._sample_classes())
         onset = self._sample_onset(self.pattern)
-        self.onset_step.copy_(torch.where(mask, onset, self.onset_step))
-        self.weak_factor.copy_(torch.where(mask, self._sample_weak(), self.weak_factor))
+        masked_assign(self.onset_step, mask, onset)
+        masked_assign(self.weak_factor, mask, self._sample_weak())
         now = mask & (self.onset_step == 0)
-        self.started.copy_(torch.where(mask, now, self.started))
+        masked_assign(self.started, mask, now)
         pose = self.default_joint_pos if joint_pos is None else joint_pos
-        self.lock_pos.copy_(torch.where(now[:, None], pose, self.lock_pos))
+        masked_assign(self.lock_pos, now[:, None], pose)
         self._refresh()
 
     def step(self, episode_length: torch.Tensor, joint_pos: torch.Tensor) -> torch.Tensor:
         """Activate faults whose onset step has come; lock positions = joint_pos now. Returns the onset mask."""
         newly = (~self.started) & (episode_length.to(self.device) >= self.onset_step)
-        self.lock_pos.copy_(torch.where(newly[:, None], joint_pos, self.lock_pos))
+        masked_assign(self.lock_pos, newly[:, None], joint_pos)
         self.started |= newly
         self._refresh()
         return newly

@@ -38,6 +38,7 @@ from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
 from faultloco.envs.state import StepState
 from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
+from faultloco.envs.inplace import masked_assign
 
 ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph",
             "compile_rewards", "base_velocity_point"}
@@ -381,7 +382,7 @@ class FaultLocoEnv(VecEnv):
         self.actions.copy_(clipped)
         target = self.default_joint_pos + self.action_scale * filtered
         f = self.faults
-        self.sim.target.copy_(torch.where(f.lock_mask, f.lock_pos, target))
+        torch.where(f.lock_mask, f.lock_pos, target, out=self.sim.target)
 
     def _write_actuator_gains(self) -> None:
         """Randomized gains x fault multipliers into the actuator kernel's arrays (see FaultManager.apply_actuator)."""
@@ -412,11 +413,11 @@ class FaultLocoEnv(VecEnv):
         for name in ("frictionloss", "damping", "armature"):
             field = f[f"dof_{name}"]
             field[:, self._i_dofs] = torch.where(m, v[f"joint_{name}"], field[:, self._i_dofs])
-        self.kp_scale.copy_(torch.where(m, v["kp_scale"], self.kp_scale))
-        self.kd_scale.copy_(torch.where(m, v["kd_scale"], self.kd_scale))
-        self.sim.delay.copy_(torch.where(mask, v["torque_delay"].to(self.sim.delay.dtype), self.sim.delay))
-        self.ext_force_b.copy_(torch.where(m, v["ext_force_b"], self.ext_force_b))
-        self.ext_torque_b.copy_(torch.where(m, v["ext_torque_b"], self.ext_torque_b))
+        masked_assign(self.kp_scale, m, v["kp_scale"])
+        masked_assign(self.kd_scale, m, v["kd_scale"])
+        masked_assign(self.sim.delay, mask, v["torque_delay"].to(self.sim.delay.dtype))
+        masked_assign(self.ext_force_b, m, v["ext_force_b"])
+        masked_assign(self.ext_torque_b, m, v["ext_torque_b"])
 
     def _apply_external_wrench(self) -> None:
         """The episode's constant base-frame wrench, rotated into the world frame for xfrc_applied."""
@@ -534,7 +535,7 @@ class FaultLocoEnv(VecEnv):
         qpos[:, 2] = ground + self.init_height
         qpos[:, 3:7] = _quat_from_yaw(yaw)
         self.sim.reset_worlds(mask, qpos, torch.zeros_like(self.sim.qvel))
-        self.spawn_xy.copy_(torch.where(mask.unsqueeze(-1), xy, self.spawn_xy))
+        masked_assign(self.spawn_xy, mask.unsqueeze(-1), xy)
         self.curriculum.start_paths(mask, yaw)
 
         m = mask.unsqueeze(-1)

@@ -17,6 +17,7 @@ from tensordict import TensorDict
 
 from faultloco.envs.math import terrain_pitch as _terrain_pitch
 from faultloco.envs.state import StepState
+from faultloco.envs.inplace import masked_assign
 
 ObsFn = Callable[..., torch.Tensor]
 OBS_TERMS: dict[str, ObsFn] = {}
@@ -460,7 +461,7 @@ class ObservationManager:
     def _redraw_bias(self, mask: torch.Tensor) -> None:
         """New per-episode bias for the envs in mask."""
         fresh = torch.randn(self._bias.shape, generator=self.generator, device=self.device) * self._bias_std
-        self._bias.copy_(torch.where(mask[:, None], fresh, self._bias))
+        masked_assign(self._bias, mask[:, None], fresh)
 
     def reset(self, mask: torch.Tensor) -> None:
         """Start new episodes for envs in mask (bool [N]): fresh bias, history refilled at the next compute."""

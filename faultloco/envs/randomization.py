@@ -24,6 +24,7 @@ import copy
 import torch
 
 from faultloco.config import merge_defaults as _merge
+from faultloco.envs.inplace import masked_assign
 
 NUM_JOINTS = 12
 NUM_FEET = 4
@@ -195,7 +196,7 @@ class DomainRandomizer:
                 continue
             for key, value in self._sample_term(name).items():
                 m = mask.view(-1, *([1] * (value.dim() - 1)))
-                self.draws[key].copy_(torch.where(m, value, self.draws[key]))
+                masked_assign(self.draws[key], m, value)
 
     # ---------------------------------------------------------------- public
     def redraw_reset(self, mask: torch.Tensor) -> None:
@@ -206,7 +207,7 @@ class DomainRandomizer:
             bias = float(self.cfg["action_noise"]["bias_std"]) * torch.randn(
                 self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
             )
-            self.action_bias.copy_(torch.where(mask[:, None], bias, self.action_bias))
+            masked_assign(self.action_bias, mask[:, None], bias)
 
     def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         """:meth:`redraw_reset`, then ``values()``."""
@@ -253,7 +254,7 @@ class DomainRandomizer:
         due = self.push_time_left_s < 1e-6
         n = self.num_envs
         delta = torch.cat([self._uniform((n, 3), p["lin_vel"]), self._uniform((n, 3), p["ang_vel"])], dim=1)
-        self.push_time_left_s.copy_(torch.where(due, self._uniform((n,), p["interval_s"]), self.push_time_left_s))
+        masked_assign(self.push_time_left_s, due, self._uniform((n,), p["interval_s"]))
         return due, torch.where(due[:, None], delta, zeros)
 
     def action_noise(self, actions: torch.Tensor) -> torch.Tensor:

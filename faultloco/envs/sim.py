@@ -28,6 +28,7 @@ import warp as wp
 from faultloco.envs import contact_filter
 from faultloco.envs.actuator import MAX_DELAY, pd_dc_motor_kernel
 from faultloco.envs.contact_sensor import contact_sensor_kernel
+from faultloco.envs.inplace import masked_assign
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
 wp.config.quiet = True
@@ -442,8 +443,8 @@ class Simulation:
     def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Put the masked worlds in the given state; the others stay bit-identical. No host sync."""
         m = mask.unsqueeze(-1)
-        self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        self.qvel.copy_(torch.where(m, qvel, self.qvel))
+        masked_assign(self.qpos, m, qpos)
+        masked_assign(self.qvel, m, qvel)
         self.qacc_warmstart.masked_fill_(m, 0.0)
         self.ctrl.masked_fill_(m, 0.0)
         self.torque_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
@@ -455,7 +456,7 @@ class Simulation:
     def sanitize_worlds(self, mask: torch.Tensor, qpos: torch.Tensor) -> None:
         """Replace every per-world buffer that a non-finite step may have poisoned (state, sensors, forces)."""
         m = mask.unsqueeze(-1)
-        self.qpos.copy_(torch.where(m, qpos, self.qpos))
+        masked_assign(self.qpos, m, qpos)
         for t in (self.qvel, self.qacc_warmstart, self.ctrl, self.sensordata, self.applied_torque,
                   self.peak_contact_force):
             t.masked_fill_(m, 0.0)
