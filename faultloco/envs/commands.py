@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 
 from faultloco.config import merge_defaults as _merge
-from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 _DEFAULTS = {
     "ranges": {"lin_vel_x": [-0.3, 0.3], "lin_vel_y": [-0.25, 0.25], "ang_vel_z": [-0.3, 0.3]},

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 
 class FootTimers:

@@ -31,8 +31,8 @@ import copy
 import torch
 
 from faultloco.envs.faults import EXPERT_NAMES, canonical_name
-from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 MODES = ("game", "tracking", "random_capped", "fixed")
 

@@ -31,8 +31,8 @@ import torch
 import yaml
 
 from faultloco.config import merge_defaults as _merge
-from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.saved_state import load_tensor_state, tensor_state
 
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_TYPES = ("hip", "thigh", "calf")

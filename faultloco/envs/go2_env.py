@@ -27,8 +27,8 @@ from faultloco.envs.commands import CommandManager
 from faultloco.envs.contacts import FootTimers
 from faultloco.envs.curriculum import TerrainCurriculum
 from faultloco.envs.faults import FaultManager
+from faultloco.envs.inplace import masked_assign
 from faultloco.envs.math import quat_rotate, quat_rotate_inverse, yaw_of
-from faultloco.envs.terminations import time_out
 from faultloco.envs.observations import ObservationManager, foot_scan_points, pose_scan_points
 from faultloco.envs.packed_log import PackedLog
 from faultloco.envs.randomization import DomainRandomizer
@@ -36,9 +36,9 @@ from faultloco.envs.rewards import RewardManager
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
 from faultloco.envs.state import StepState
+from faultloco.envs.terminations import time_out
 from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
-from faultloco.envs.inplace import masked_assign
 
 ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph",
             "compile_rewards", "base_velocity_point"}

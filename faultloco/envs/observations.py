@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
+from faultloco.envs.inplace import masked_assign
 from faultloco.envs.math import terrain_pitch as _terrain_pitch
 from faultloco.envs.state import StepState
-from faultloco.envs.inplace import masked_assign
 
 ObsFn = Callable[..., torch.Tensor]
 OBS_TERMS: dict[str, ObsFn] = {}

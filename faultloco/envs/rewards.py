@@ -426,6 +426,7 @@ class RewardManager:
         return torch.stack([fn(s, **params) for fn, params in zip(self._fns, self._params)], dim=-1) * gain
 
     def _terms(self, s: StepState) -> torch.Tensor:
+        """The weighted terms, compiled or not; a compile that fails under ``compile_fallback`` falls back."""
         if not (self.compiled and self._compile_fallback):
             return self._weighted_terms(s)
         try:
