@@ -105,6 +105,27 @@ def test_reset_values_are_the_full_values_without_the_startup_fields():
     assert all(torch.equal(reset[k], full[k]) for k in reset)
 
 
+def test_packed_reset_draws_keep_each_terms_own_range():
+    """The reset-mode uniform terms are drawn into one buffer whose column views the draws are: each draw still
+    spans its own range (distinct ranges here, so a misplaced column shows), and only the masked envs move."""
+    r = make({"kp": {"scale": [0.5, 0.6]}, "kd": {"scale": [2.0, 3.0]},
+              "external_wrench": {"force": [10.0, 20.0], "torque": [-3.0, -2.0]},
+              "base_mass": {"mode": "reset", "add": [7.0, 8.0]}}, n=500)
+    ranges = {"kp_scale": (0.5, 0.6), "kd_scale": (2.0, 3.0), "ext_force_b": (10.0, 20.0),
+              "ext_torque_b": (-3.0, -2.0), "base_mass_add": (7.0, 8.0), "joint_damping_scale": (0.8, 1.2)}
+    base = r.draws["kp_scale"]._base if r.draws["kp_scale"]._base is not None else r.draws["kp_scale"]
+    for key, (lo, hi) in ranges.items():
+        assert r.draws[key]._base is base, f"{key} is not a view of the packed buffer"
+        assert in_range(r.draws[key], lo, hi, spread=0.8), key
+    before = {k: r.draws[k].clone() for k in ranges}
+    mask = torch.arange(500) % 3 == 0
+    r.redraw_reset(mask)
+    for key in ranges:
+        assert torch.equal(r.draws[key][~mask], before[key][~mask]), key
+        assert not torch.equal(r.draws[key][mask], before[key][mask]), key
+        assert in_range(r.draws[key], *ranges[key], spread=0.8), key
+
+
 def test_push_timer_fires_at_the_right_steps():
     n, dt = 500, 0.02
     r = make(n=n)

@@ -52,6 +52,21 @@ EPISODIC_TERMS = (
     "joint_armature", "kp", "kd", "torque_delay", "external_wrench",
 )
 
+# Terms whose draws are independent U(lo, hi) per column: (draw key, range key) for each of their outputs. The
+# reset-mode ones among them are drawn together into one packed buffer, whose column views the draws become:
+# three kernels per step for all of them instead of four per draw (rand, scale, shift, masked write).
+UNIFORM_DRAWS = {
+    "base_mass": (("base_mass_add", "add"),),
+    "link_mass": (("link_mass_scale", "scale"),),
+    "base_com": (("base_com_offset", "offset"),),
+    "joint_friction": (("joint_friction_scale", "scale"),),
+    "joint_damping": (("joint_damping_scale", "scale"),),
+    "joint_armature": (("joint_armature_scale", "scale"),),
+    "kp": (("kp_scale", "scale"),),
+    "kd": (("kd_scale", "scale"),),
+    "external_wrench": (("ext_force_b", "force"), ("ext_torque_b", "torque")),
+}
+
 NOMINAL_KEYS = (
     "friction", "body_mass", "base_body_index", "base_com", "joint_frictionloss", "joint_damping",
     "joint_armature", "kp", "kd", "torque_delay",
@@ -94,6 +109,7 @@ class DomainRandomizer:
         self._check_modes()
         self.nominal = self._nominal(nominal or {})
         self.draws = self._identity_draws()
+        self._packed = self._pack_reset_uniform_draws()
         self.action_bias = torch.zeros(num_envs, NUM_JOINTS, device=self.device)
         # seconds to each env's next push: IsaacLab's interval events count down across episodes (a reset does
         # not restart them), from U(interval_s) at startup and after every push
@@ -159,6 +175,30 @@ class DomainRandomizer:
             "ext_torque_b": torch.zeros(n, 3, device=dev),
         }
 
+    def _pack_reset_uniform_draws(self) -> tuple[set[str], torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """(terms, buffer [N, C], lo [C], hi - lo [C]) of the active reset-mode terms of ``UNIFORM_DRAWS``, their
+        draws now column views of the buffer (same shapes, initial values kept); None if there are none."""
+        terms = [t for t in EPISODIC_TERMS if t in UNIFORM_DRAWS and self._on(t) and self.cfg[t]["mode"] == "reset"]
+        if not terms:
+            return None
+        layout, lo, span = [], [], []
+        for term in terms:
+            for key, range_key in UNIFORM_DRAWS[term]:
+                a, b = (float(x) for x in self.cfg[term][range_key])
+                width = self.draws[key][0].numel()
+                layout.append((key, width))
+                lo += [a] * width
+                span += [b - a] * width
+        buffer = torch.empty(self.num_envs, len(lo), device=self.device)
+        col = 0
+        for key, width in layout:
+            view = buffer[:, col] if self.draws[key].dim() == 1 else buffer[:, col:col + width]
+            view.copy_(self.draws[key])
+            self.draws[key] = view
+            col += width
+        as_tensor = lambda v: torch.tensor(v, device=self.device)  # noqa: E731
+        return set(terms), buffer, as_tensor(lo), as_tensor(span)
+
     # ---------------------------------------------------------------- samplers
     def _uniform(self, shape: tuple[int, ...], lo_hi) -> torch.Tensor:
         """U(lo, hi) of the given shape."""
@@ -190,9 +230,14 @@ class DomainRandomizer:
         return {key: self._uniform((n, NUM_JOINTS), p["scale"])}
 
     def _draw_terms(self, mask: torch.Tensor, mode: str) -> None:
-        """Redraw the active terms of this mode for the masked envs."""
+        """Redraw the active terms of this mode for the masked envs (the packed uniform ones in one go)."""
+        packed = self._packed if mode == "reset" else None
+        if packed is not None:
+            _, buffer, lo, span = packed
+            u = torch.rand(buffer.shape, device=self.device, generator=self.generator)
+            masked_assign(buffer, mask[:, None], torch.addcmul(lo, u, span))
         for name in EPISODIC_TERMS:
-            if not self._on(name) or self.cfg[name]["mode"] != mode:
+            if not self._on(name) or self.cfg[name]["mode"] != mode or (packed is not None and name in packed[0]):
                 continue
             for key, value in self._sample_term(name).items():
                 m = mask.view(-1, *([1] * (value.dim() - 1)))
