@@ -196,8 +196,7 @@ class DomainRandomizer:
             view.copy_(self.draws[key])
             self.draws[key] = view
             col += width
-        as_tensor = lambda v: torch.tensor(v, device=self.device)  # noqa: E731
-        return set(terms), buffer, as_tensor(lo), as_tensor(span)
+        return set(terms), buffer, torch.tensor(lo, device=self.device), torch.tensor(span, device=self.device)
 
     # ---------------------------------------------------------------- samplers
     def _uniform(self, shape: tuple[int, ...], lo_hi) -> torch.Tensor:
