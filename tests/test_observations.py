@@ -122,7 +122,8 @@ def test_groups_sharing_a_history_block_see_what_each_would_see_alone():
     cfg = obs_cfg()
     full = manager(cfg=cfg, noise_enabled=False)
     assert full.groups["policy"].blocks[1].buffer is full.groups["critic"].blocks[1].buffer
-    alone = {g: manager(cfg={**cfg, "groups": {g: cfg["groups"][g]}}, noise_enabled=False) for g in ("policy", "critic")}
+    alone = {g: manager(cfg={**cfg, "groups": {g: cfg["groups"][g]}}, noise_enabled=False)
+             for g in ("policy", "critic")}
     for step in range(7):
         if step == 4:
             for m in (full, *alone.values()):

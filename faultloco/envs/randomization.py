@@ -52,9 +52,10 @@ EPISODIC_TERMS = (
     "joint_armature", "kp", "kd", "torque_delay", "external_wrench",
 )
 
-# Terms whose draws are independent U(lo, hi) per column: (draw key, range key) for each of their outputs. The
-# reset-mode ones among them are drawn together into one packed buffer, whose column views the draws become:
-# three kernels per step for all of them instead of four per draw (rand, scale, shift, masked write).
+# Terms whose draws are independent U(lo, hi) per column: (draw key, range key) for each of their outputs, which
+# is how `_sample_term` draws them. The reset-mode ones among them are drawn together into one packed buffer, whose
+# column views the draws become: three kernels per step for all of them instead of four per draw (rand, scale,
+# shift, masked write).
 UNIFORM_DRAWS = {
     "base_mass": (("base_mass_add", "add"),),
     "link_mass": (("link_mass_scale", "scale"),),
@@ -212,21 +213,10 @@ class DomainRandomizer:
             per_foot = p["per"] == "foot"
             feet = self._uniform((n, NUM_FEET), p["range"]) if per_foot else body[:, None].expand(n, NUM_FEET)
             return {"body_friction": body, "foot_friction": feet}
-        if name == "base_mass":
-            return {"base_mass_add": self._uniform((n,), p["add"])}
-        if name == "link_mass":
-            return {"link_mass_scale": self._uniform(tuple(self.draws["link_mass_scale"].shape), p["scale"])}
-        if name == "base_com":
-            return {"base_com_offset": self._uniform((n, 3), p["offset"])}
         if name == "torque_delay":
             lo, hi = (int(x) for x in p["steps"])
             return {"torque_delay": torch.randint(lo, hi + 1, (n,), device=self.device, generator=self.generator)}
-        if name == "external_wrench":
-            force, torque = self._uniform((n, 3), p["force"]), self._uniform((n, 3), p["torque"])
-            return {"ext_force_b": force, "ext_torque_b": torque}
-        key = {"joint_friction": "joint_friction_scale", "joint_damping": "joint_damping_scale",
-               "joint_armature": "joint_armature_scale", "kp": "kp_scale", "kd": "kd_scale"}[name]
-        return {key: self._uniform((n, NUM_JOINTS), p["scale"])}
+        return {key: self._uniform(tuple(self.draws[key].shape), p[rng]) for key, rng in UNIFORM_DRAWS[name]}
 
     def _draw_terms(self, mask: torch.Tensor, mode: str) -> None:
         """Redraw the active terms of this mode for the masked envs (the packed uniform ones in one go)."""
