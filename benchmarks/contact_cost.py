@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in SCENARIOS:
         r = s[name]
         print(f"{name:9s} pairs {r['pairs_per_world']:6.2f} contacts {r['contacts_per_world']:5.2f} rows "
-              f"{r['constraint_rows_per_world']:5.1f} | mjw.step {r['step_ms']:8.3f} ms | collision {r['collision_ms']:8.3f} ms")
+              f"{r['constraint_rows_per_world']:5.1f} | mjw.step {r['step_ms']:8.3f} ms | "
+              f"collision {r['collision_ms']:8.3f} ms")
     print(json.dumps(result, indent=1))
     if args.out:
         write_json(args.out, result)

@@ -1,6 +1,7 @@
 """GPU check: the env step replayed from its CUDA graph matches the eager step as well as eager matches itself.
 
-    python benchmarks/graph_equivalence.py --task go2_rough --num-envs 512 --steps 20 --no-random --action-std 0
+    python benchmarks/graph_equivalence.py --task go2_rough --num-envs 512 --steps 20 --no-random --action-std 0 \
+        [key=value ...]
 
 Three envs with the same seed get the same actions: two eager ones (``control``: how far MuJoCo-Warp's GPU
 nondeterminism alone carries two identical runs apart) and a captured one (``graph``). Contact order on the GPU is
@@ -18,6 +19,7 @@ from pathlib import Path
 import torch
 
 from faultloco.cli.common import write_json
+from faultloco.config import parse_override
 from faultloco.envs import make_env
 
 QUANTILES = (0.5, 0.9, 0.99)
@@ -50,10 +52,11 @@ def main() -> None:
     p.add_argument("--no-random", action="store_true", help="randomization and observation noise off")
     p.add_argument("--action-std", type=float, default=0.5)
     p.add_argument("--floor", type=float, default=1e-4, help="distances below this always pass (m or rad)")
+    p.add_argument("overrides", nargs="*", help="task overrides for all three envs, e.g. sim.terrain_contacts=spheres")
     args = p.parse_args()
-    extra = {}
+    extra = {".".join(k): v for k, v in map(parse_override, args.overrides)}
     if args.no_random:
-        extra = {"randomization.enabled": False, "observations.groups.policy.noise": False,
+        extra |= {"randomization.enabled": False, "observations.groups.policy.noise": False,
                  "observations.groups.estimator.noise": False,
                  "faults.set": [{"pattern": "no_fail", "weight": 1.0}]}
     envs = {name: make_env(args.task, args.num_envs, args.device, **{"env.cuda_graph": graph}, **extra)

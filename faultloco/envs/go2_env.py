@@ -117,7 +117,7 @@ class FaultLocoEnv(VecEnv):
         n_body = len(ix.body_contact_ids)
         self._body_slots, self._foot_slots = slice(0, n_body), slice(n_body, len(self._contact_bodies))
         self.sim = Simulation(mjm, self.num_envs, self.device, self.sim_cfg, layout, self._contact_bodies,
-                              timed_bodies=range(n_body, len(self._contact_bodies)))
+                              timed_bodies=range(n_body, len(self._contact_bodies)), terrain=self.terrain)
         # device-side index tensors, built once (indexing with numpy arrays would copy them every step)
         as_idx = lambda a: torch.as_tensor(a, dtype=torch.long, device=self.device)  # noqa: E731
         self._i_qpos, self._i_qvel = as_idx(ix.qpos_adr), as_idx(ix.qvel_adr)

@@ -29,6 +29,8 @@ from faultloco.envs import contact_filter
 from faultloco.envs.actuator import MAX_DELAY, pd_dc_motor_kernel
 from faultloco.envs.contact_sensor import contact_sensor_kernel
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.sphere_terrain import SphereTerrainContacts
+from faultloco.envs.terrain import Terrain
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
 wp.config.quiet = True
@@ -82,6 +84,10 @@ class SimCfg:
     # Contacts deeper than this (m) are dropped before the solver sees them: MuJoCo-Warp's heightfield collision
     # sometimes reports metres of penetration for a resting foot (faultloco/envs/contact_filter.py). null: off.
     max_contact_depth: float | None = None
+    # Robot-sphere x heightfield contacts: "mujoco" (MuJoCo-Warp's heightfield CCD) or "spheres" (closed form,
+    # one contact per face direction the sphere touches; faultloco/envs/sphere_terrain.py). Off by default: no
+    # run has trained with it yet.
+    terrain_contacts: str = "mujoco"
     # Contact forces count over the last contact_history physics steps of a policy step (the max of their norms),
     # as IsaacLab's ContactSensor with history_length 3 (the reference's), updated at every physics step. A
     # history longer than the policy step (decimation) counts the whole policy step.
@@ -106,6 +112,8 @@ class SimCfg:
         if unknown:
             raise ValueError(f"unknown key(s) in sim config: {sorted(unknown)}; valid keys: {sorted(known)}")
         out = cls(**cfg)
+        if out.terrain_contacts not in ("mujoco", "spheres"):
+            raise ValueError(f"sim.terrain_contacts must be 'mujoco' or 'spheres', got {out.terrain_contacts!r}")
         if out.on_overflow not in ("reset", "raise"):
             raise ValueError(f"sim.on_overflow must be 'reset' or 'raise', got {out.on_overflow!r}")
         if not out.max_qvel > 0:
@@ -151,9 +159,11 @@ class Simulation:
         actuators: ActuatorLayout,
         contact_bodies: list[int],
         timed_bodies: Sequence[int] = (),
+        terrain: Terrain | None = None,
     ) -> None:
         """``contact_bodies``: MuJoCo body ids whose net contact force is watched. ``timed_bodies``: positions in
-        ``contact_bodies`` whose air and contact times are kept at every physics step (the feet)."""
+        ``contact_bodies`` whose air and contact times are kept at every physics step (the feet). ``terrain``: the
+        ground, which ``sim.terrain_contacts: spheres`` collides the robot's spheres with."""
         self.cfg = cfg
         self.num_worlds = num_worlds
         self.torch_device = torch.device(device)
@@ -163,6 +173,7 @@ class Simulation:
         self.decimation = cfg.decimation
         self._configure_options(mjm, cfg)
         self.mjm = mjm
+        self.sphere_terrain = self._sphere_terrain(mjm, cfg, terrain)
 
         with wp.ScopedDevice(self.wp_device):
             batch = {name: num_worlds for name in (*cfg.batched_fields, *self._PER_WORLD_CONSTANTS)}
@@ -180,6 +191,8 @@ class Simulation:
             self._make_actuator_arrays(actuators)
             self._make_contact_arrays(contact_bodies, list(timed_bodies))
             self._dropped_contacts = wp.zeros(num_worlds, dtype=int)
+            if self.sphere_terrain is not None:
+                self.sphere_terrain.install(self.data)
             if cfg.max_contact_depth is not None:
                 contact_filter.install(self.data, cfg.max_contact_depth, self._dropped_contacts)
         self._make_views()
@@ -190,6 +203,22 @@ class Simulation:
         self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
 
     # ------------------------------------------------------------------ setup
+    def _sphere_terrain(self, mjm: mujoco.MjModel, cfg: SimCfg,
+                        terrain: Terrain | None) -> SphereTerrainContacts | None:
+        """The closed-form sphere-terrain contacts if ``cfg`` asks for them; MuJoCo's own terrain pairs are then
+        switched off in ``mjm`` (before the model goes to the device)."""
+        if cfg.terrain_contacts == "mujoco":
+            return None
+        if terrain is None or terrain.kind != "heightfield":
+            raise ValueError("sim.terrain_contacts: spheres needs a heightfield terrain")
+        geoms = [mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, g.name) for g in terrain.geoms]
+        with wp.ScopedDevice(self.wp_device):
+            grid = torch.as_tensor(terrain.heights, device=self.torch_device).contiguous()
+            contacts = SphereTerrainContacts(mjm, geoms, grid, terrain.x0, terrain.y0, terrain.h, terrain.nx,
+                                             terrain.ny)
+        SphereTerrainContacts.disable_mujoco_pairs(mjm, geoms)
+        return contacts
+
     @staticmethod
     def _configure_options(mjm: mujoco.MjModel, cfg: SimCfg) -> None:
         cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}

@@ -8,7 +8,8 @@ MuJoCo-Warp's heightfield collision runs CCD on the two prisms of every cell und
 contacts per pair (the deepest and three spread points), so a foot resting on the terrain can yield several
 contacts, each of ``condim`` 3 (4 rows of the pyramidal cone). This counts, under the run's policy (label routing
 and true velocity for a MoE) after each policy step, the contacts per world by collider group, the contacts per
-foot in contact, how far one foot's contacts lie from their mean (feet with two or more), the constraint rows per world and the broadphase pairs.
+foot in contact, how far one foot's contacts lie from their mean (feet with two or more), the constraint rows
+per world and the broadphase pairs.
 """
 
 from __future__ import annotations
@@ -92,17 +93,21 @@ def main(argv: list[str] | None = None) -> int:
         "constraint_rows_per_world": rows / worlds,
         "broadphase_pairs_per_world_approx": pairs / worlds,
         "feet_in_contact_per_world": feet_in_contact / worlds,
-        "contacts_per_foot_in_contact": {"mean": totals["foot"] / max(feet_in_contact, 1),
-                                         "share_with_1_2_3_4_more": (per_foot_counts / max(feet_in_contact, 1)).tolist()},
+        "contacts_per_foot_in_contact": {
+            "mean": totals["foot"] / max(feet_in_contact, 1),
+            "share_with_1_2_3_4_more": (per_foot_counts / max(feet_in_contact, 1)).tolist(),
+        },
         "foot_contact_spread_m_with_2_or_more": {q: float(spread.quantile(p)) if len(spread) else None
-                                  for q, p in (("median", 0.5), ("p90", 0.9), ("max", 1.0))},
+                                                 for q, p in (("median", 0.5), ("p90", 0.9), ("max", 1.0))},
     }
     c = result["contacts_per_world"]
+    per_foot = result["contacts_per_foot_in_contact"]
+    shares = ", ".join(f"{x:.2f}" for x in per_foot["share_with_1_2_3_4_more"])
     print(f"{worlds} world-steps: contacts per world " + ", ".join(f"{k} {v:.2f}" for k, v in c.items())
           + f"; constraint rows {result['constraint_rows_per_world']:.1f}; feet in contact "
-          f"{result['feet_in_contact_per_world']:.2f}, {result['contacts_per_foot_in_contact']['mean']:.2f} contacts each "
-          f"(share with 1/2/3/4/>4: {', '.join(f'{x:.2f}' for x in result['contacts_per_foot_in_contact']['share_with_1_2_3_4_more'])}); "
-          f"spread of one foot's contacts (2 or more): median {result['foot_contact_spread_m_with_2_or_more']['median']}")
+          f"{result['feet_in_contact_per_world']:.2f}, {per_foot['mean']:.2f} contacts each (share with 1/2/3/4/>4: "
+          f"{shares}); spread of one foot's contacts (2 or more): median "
+          f"{result['foot_contact_spread_m_with_2_or_more']['median']}")
     write_probe_result(args, result)
     return 0
 
