@@ -133,3 +133,29 @@ def test_bad_settings_name_the_problem():
         make_env("go2_rough", 1, "cpu", **SMALL_ROUGH, **{"sim.terrain_contacts": "boxes"})
     with pytest.raises(ValueError, match="needs a heightfield terrain"):
         make_env("go2_flat", 1, "cpu", **{"sim.terrain_contacts": "spheres"})
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (run on the GPU machine)")
+def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
+    """On CUDA: the lockstep comparison of the first test, and the env step with the closed-form contacts replayed
+    from its CUDA graph against the eager step (standing robots, no randomization: nothing for the contact order's
+    nondeterminism to amplify)."""
+    env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH)
+    kernel, scratch = closed_form(env, torch.as_tensor(env.terrain.heights, device="cuda"))
+    gen = torch.Generator(device="cuda").manual_seed(0)
+    for _ in range(20):
+        env.step(0.8 * torch.randn(env.num_envs, 12, device="cuda", generator=gen))
+        collision_driver.collision(env.sim.model, env.sim.data)
+        run_closed_form(env, kernel, scratch)
+        ref, ours = deepest(env.sim.data), deepest(scratch)
+        assert set(ref) == set(ours)
+        assert all(ours[k][0] == pytest.approx(ref[k][0], abs=1e-4) for k in ref)
+    quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False}
+    eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False})
+    graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True})
+    zero = torch.zeros(64, 12, device="cuda")
+    for _ in range(30):
+        eager.step(zero)
+        graph.step(zero)
+    assert graph._graph is not None
+    torch.testing.assert_close(graph.sim.qpos, eager.sim.qpos, rtol=0, atol=1e-3)
