@@ -3,9 +3,9 @@ passes (the closed-form sphere-terrain contacts, the deep-contact filter).
 
 ``mujoco_warp._src.forward`` calls ``collision_driver.collision(m, d)`` inside ``mjw.step``. The first
 :func:`register` wraps that module function once per process; the wrapper runs the original, then the passes
-registered on that ``mjw.Data`` in their ``order`` (others' data pass through untouched). The passes are
-therefore part of every step and of captured step graphs. Pinned to mujoco-warp 4.0.x: :func:`register` raises
-if the seam is not there.
+registered on that ``mjw.Data`` in their ``order`` (others' data pass through untouched; the incremental pass of
+MuJoCo-Warp's sleeping, which appends contacts, runs none). The passes are therefore part of every step and of
+captured step graphs. Pinned to mujoco-warp 4.0.x: :func:`register` raises if the seam is not there.
 """
 
 from __future__ import annotations
@@ -16,8 +16,10 @@ _ATTR = "_faultloco_collision_passes"  # on the mjw.Data: {name: (order, fn(m, d
 _ORIGINAL = None
 
 
-def _collision_then_passes(m, d, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
-    out = _ORIGINAL(m, d, *args, **kwargs)
+def _collision_then_passes(m, d, awake_prev=None):  # noqa: ANN001
+    out = _ORIGINAL(m, d, awake_prev=awake_prev)
+    if awake_prev is not None:  # the sleeping pass that appends woken bodies' contacts: the passes already ran
+        return out
     for _, fn in sorted(getattr(d, _ATTR, {}).values(), key=lambda entry: entry[0]):
         fn(m, d)
     return out

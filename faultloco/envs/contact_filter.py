@@ -49,5 +49,5 @@ def drop_deep_contacts(d, max_depth: float, dropped: wp.array) -> None:
 
 def install(d, max_depth: float, dropped: wp.array) -> None:
     """Filter the contacts of MuJoCo-Warp data ``d`` in every ``mjw.step`` from now on."""
-    collision_seam.register(d, "deep_contact_filter", lambda m, data: drop_deep_contacts(data, max_depth, dropped),
+    collision_seam.register(d, "sim.max_contact_depth", lambda m, data: drop_deep_contacts(data, max_depth, dropped),
                             order=1)

@@ -321,4 +321,4 @@ class SphereTerrainContacts:
 
     def install(self, d) -> None:  # noqa: ANN001
         """Add the contacts right after MuJoCo-Warp's collision stage in every step of ``d`` from now on."""
-        collision_seam.register(d, "sphere_terrain", self.launch, order=0)
+        collision_seam.register(d, "sim.terrain_contacts", self.launch, order=0)
