@@ -3,15 +3,15 @@
 
 Why: on an H100 MuJoCo-Warp's ``ccd_hfield_kernel`` is a third of the env step's kernel time (5.5 of 14.9 ms at
 16,384 envs, docs/benchmarks.md), though a walking robot touches the terrain with about two of its 23 spheres.
-It runs GJK/EPA on every triangular prism under a sphere and keeps up to 50 candidate contacts per pair in
-local memory. For a sphere the answer is elementary: the closest point of each triangle of the cells under it.
+It runs GJK/EPA on the triangular prisms under a sphere that reach it and keeps up to 50 candidate contacts per
+pair in local memory. For a sphere the answer is elementary: the closest point of each triangle of the cells under it.
 
 What: one thread per (world, robot sphere). The terrain is the env's own height grid (``Terrain.heights``, the
 surface MuJoCo collides against, same triangulation: each cell split along its (x0, y0)-(x1, y1) diagonal).
 The deepest triangle gives the first contact; further triangles that touch give a contact only if their normal
 differs from every contact's so far by more than ``DISTINCT_NORMAL_COS`` (a sphere in a stair's inner corner
 touches two faces), up to ``MAX_CONTACTS`` per sphere. On flat ground a sphere gets one contact, where MuJoCo's
-prisms give 1.47 per foot in contact (47 % of them two, a few millimetres apart; ``probe_contacts.py``). A
+prisms give 1.47 per foot in contact (47 % of feet two, a few millimetres apart; ``probe_contacts.py``). A
 sphere whose centre is below the surface (deeper than its radius) is pushed out along the normal of the
 triangle under its centre. The contacts' parameters come from MuJoCo-Warp's own ``contact_margin_gap`` and
 ``contact_material_params`` (priority, per-world friction) and are written with its ``write_contact``, with the
