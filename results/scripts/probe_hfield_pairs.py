@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--block-tiles: each K must be >= 1")
     env, _ = probe_env(args)
     policy = probe_policy(env, args, oracle_inputs=True)
+    if env.sim.sphere_terrain is not None:
+        raise SystemExit("probe_hfield_pairs.py: the task uses sim.terrain_contacts: spheres, so MuJoCo-Warp's "
+                         "heightfield kernel gets no pairs; run it with task.sim.terrain_contacts=mujoco")
     mjm, terrain = env.sim.mjm, env.terrain
     hf = mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
     if hf < 0 or mjm.geom_type[hf] != mujoco.mjtGeom.mjGEOM_HFIELD:
