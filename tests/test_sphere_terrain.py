@@ -138,7 +138,7 @@ def test_bad_settings_name_the_problem():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (run on the GPU machine)")
 def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     """On CUDA: the lockstep comparison of the first test, and the env step with the closed-form contacts replayed
-    from its CUDA graph against the eager step (standing robots, no randomization: nothing for the contact order's
+    from its CUDA graphs against the step with none (standing robots, no randomization: nothing for the contact order's
     nondeterminism to amplify)."""
     env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH)
     kernel, scratch = closed_form(env, torch.as_tensor(env.terrain.heights, device="cuda"))
@@ -151,7 +151,7 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
         assert set(ref) == set(ours)
         assert all(ours[k][0] == pytest.approx(ref[k][0], abs=1e-4) for k in ref)
     quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False}
-    eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False})
+    eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False, "sim.use_cuda_graph": False})
     graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True})
     zero = torch.zeros(64, 12, device="cuda")
     for _ in range(30):
