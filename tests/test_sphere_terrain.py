@@ -19,15 +19,13 @@ def env():
     return make_env("go2_rough", 6, "cpu", **SMALL_ROUGH)
 
 
-def terrain_geoms(env) -> list[int]:
-    return [mujoco.mj_name2id(env.sim.mjm, mujoco.mjtObj.mjOBJ_GEOM, g.name) for g in env.terrain.geoms]
-
-
 def closed_form(env, grid: torch.Tensor | None = None):
-    """(the kernel, a scratch mjw.Data of the env's size for its contacts)."""
-    t = env.terrain
-    grid = torch.as_tensor(t.heights) if grid is None else grid
-    kernel = SphereTerrainContacts(env.sim.mjm, terrain_geoms(env), grid, t.x0, t.y0, t.h, t.nx, t.ny)
+    """(the kernel on the env's terrain, or on ``grid`` in its place; a scratch mjw.Data of the env's size for its
+    contacts)."""
+    kernel = SphereTerrainContacts.for_terrain(env.sim.mjm, env.terrain, env.device)
+    if grid is not None:
+        t = env.terrain
+        kernel = SphereTerrainContacts(env.sim.mjm, kernel.terrain_geoms, grid, t.x0, t.y0, t.h, t.nx, t.ny)
     mjd = mujoco.MjData(env.sim.mjm)
     mujoco.mj_forward(env.sim.mjm, mjd)
     scratch = mjw.put_data(env.sim.mjm, mjd, nworld=env.num_envs, nconmax=env.sim.cfg.nconmax, njmax=env.sim.cfg.njmax)
@@ -81,8 +79,7 @@ def test_a_sphere_gets_one_contact_per_face_direction(env):
     x = t.x0 + torch.arange(t.nx, dtype=torch.float32) * t.h
     flat = torch.zeros(t.ny, t.nx)
     valley = (x - 0.0).abs().expand(t.ny, t.nx).contiguous()  # slopes of 45 degrees meeting along x = 0
-    foot = next(g for g in SphereTerrainContacts(env.sim.mjm, terrain_geoms(env), flat, t.x0, t.y0, t.h, t.nx,
-                                                 t.ny).spheres_list if "foot" in (env.sim.mjm.geom(g).name))
+    foot = next(g for g in closed_form(env)[0].spheres_list if "foot" in env.sim.mjm.geom(g).name)
     radius = float(env.sim.mjm.geom_size[foot, 0])
     for grid, pos, expected in ((flat, (0.03, 0.02, radius - 0.001), 1),
                                 (valley, (0.0, 0.02, 2**0.5 * (radius - 0.001)), 2)):
@@ -141,7 +138,7 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     from its CUDA graphs against the step with none (standing robots, no randomization: nothing for the contact order's
     nondeterminism to amplify)."""
     env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH)
-    kernel, scratch = closed_form(env, torch.as_tensor(env.terrain.heights, device="cuda"))
+    kernel, scratch = closed_form(env)
     gen = torch.Generator(device="cuda").manual_seed(0)
     for _ in range(20):
         env.step(0.8 * torch.randn(env.num_envs, 12, device="cuda", generator=gen))

@@ -209,14 +209,9 @@ class Simulation:
         switched off in ``mjm`` (before the model goes to the device)."""
         if cfg.terrain_contacts == "mujoco":
             return None
-        if terrain is None or terrain.kind != "heightfield":
-            raise ValueError("sim.terrain_contacts: spheres needs a heightfield terrain")
-        geoms = [mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, g.name) for g in terrain.geoms]
         with wp.ScopedDevice(self.wp_device):
-            grid = torch.as_tensor(terrain.heights, device=self.torch_device).contiguous()
-            contacts = SphereTerrainContacts(mjm, geoms, grid, terrain.x0, terrain.y0, terrain.h, terrain.nx,
-                                             terrain.ny)
-        SphereTerrainContacts.disable_mujoco_pairs(mjm, geoms)
+            contacts = SphereTerrainContacts.for_terrain(mjm, terrain, self.torch_device)
+        SphereTerrainContacts.disable_mujoco_pairs(mjm, contacts.terrain_geoms)
         return contacts
 
     @staticmethod

@@ -190,42 +190,33 @@ def sphere_heightfield_kernel(
     if center[2] - reach > top:
         return
 
+    # the first contact: a centre below the surface goes out along the normal of the triangle under it (and gets
+    # no other contact); otherwise the nearest triangle
+    iu, ju, tu = triangle_under(grid, x0, y0, h, nx, ny, center)
+    a, b, c, up = cell_triangle(grid, x0, y0, h, nx, iu, ju, tu)
+    below = wp.dot(center - a, up)
+    deep = below < 0.0
+    best = below - radius
+    best_q = center - up * below
+    best_n = up
+    if not deep:
+        best = float(_BIG)
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for t in range(2):
+                    a, b, c, up = cell_triangle(grid, x0, y0, h, nx, i, j, t)
+                    dist, q, n = sphere_triangle(center, radius, a, b, c)
+                    if dist < best:
+                        best = dist
+                        best_q = q
+                        best_n = n
+    if best >= margin + gap:
+        return
     condim, friction, solref, solreffriction, solimp, adhesion = contact_material_params(
         geom_condim, geom_priority, geom_solmix, geom_solref, geom_solimp, geom_friction, geom_adhesion,
         pair_dim, pair_solref, pair_solreffriction, pair_solimp, pair_adhesion, pair_friction, geoms, -1, worldid,
     )
     no_pair = wp.vec2i(-1, -1)
-
-    # a centre below the surface: out along the normal of the triangle under it, one contact
-    iu, ju, tu = triangle_under(grid, x0, y0, h, nx, ny, center)
-    a, b, c, up = cell_triangle(grid, x0, y0, h, nx, iu, ju, tu)
-    below = wp.dot(center - a, up)
-    if below < 0.0:
-        deep = below - radius
-        write_contact(
-            naconmax, 0, deep, center - up * (radius + 0.5 * deep), make_frame(up), margin, gap, condim, friction,
-            solref, solreffriction, solimp, adhesion, geoms, no_pair, worldid,
-            contact_dist, contact_pos, contact_frame, contact_includemargin, contact_friction, contact_solref,
-            contact_solreffriction, contact_solimp, contact_dim, contact_geom, contact_efc_address, contact_worldid,
-            contact_type, contact_geomcollisionid, contact_adhesion, nacon,
-        )
-        return
-
-    # the nearest triangle
-    best = float(_BIG)
-    best_q = wp.vec3(0.0)
-    best_n = wp.vec3(0.0, 0.0, 1.0)
-    for i in range(i0, i1 + 1):
-        for j in range(j0, j1 + 1):
-            for t in range(2):
-                a, b, c, up = cell_triangle(grid, x0, y0, h, nx, i, j, t)
-                dist, q, n = sphere_triangle(center, radius, a, b, c)
-                if dist < best:
-                    best = dist
-                    best_q = q
-                    best_n = n
-    if best >= margin + gap:
-        return
     write_contact(
         naconmax, 0, best, best_q + best_n * (0.5 * best), make_frame(best_n), margin, gap, condim, friction,
         solref, solreffriction, solimp, adhesion, geoms, no_pair, worldid,
@@ -233,6 +224,8 @@ def sphere_heightfield_kernel(
         contact_solreffriction, contact_solimp, contact_dim, contact_geom, contact_efc_address, contact_worldid,
         contact_type, contact_geomcollisionid, contact_adhesion, nacon,
     )
+    if deep:
+        return
 
     # further faces the sphere touches, if they face another way (an inner corner)
     n1 = best_n
@@ -291,11 +284,22 @@ class SphereTerrainContacts:
         if any(mjm.geom_type[g] != mujoco.mjtGeom.mjGEOM_HFIELD for g in terrain_geoms):
             raise ValueError("sim.terrain_contacts: spheres needs a heightfield terrain, not a plane")
         self.spheres_list = terrain_spheres(mjm, terrain_geoms)
-        self.terrain_geom = int(terrain_geoms[0])
+        self.terrain_geoms = [int(g) for g in terrain_geoms]
+        self.terrain_geom = self.terrain_geoms[0]
         self._grid_t = grid.to(torch.float32).contiguous().reshape(-1)  # kept alive: the Warp array is a view
         self.grid = wp.from_torch(self._grid_t)
         self.x0, self.y0, self.h, self.nx, self.ny = float(x0), float(y0), float(h), int(nx), int(ny)
         self.spheres = wp.array(self.spheres_list, dtype=int, device=self.grid.device)
+
+    @classmethod
+    def for_terrain(cls, mjm: mujoco.MjModel, terrain, device: torch.device | str) -> SphereTerrainContacts:  # noqa: ANN001
+        """The kernel for the robot spheres of ``mjm`` on ``terrain`` (a :class:`~faultloco.envs.terrain.Terrain`
+        whose geoms are in ``mjm``), its height grid on ``device``."""
+        if terrain is None or terrain.kind != "heightfield":
+            raise ValueError("sim.terrain_contacts: spheres needs a heightfield terrain")
+        geoms = [mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_GEOM, g.name) for g in terrain.geoms]
+        grid = torch.as_tensor(terrain.heights, device=device)
+        return cls(mjm, geoms, grid, terrain.x0, terrain.y0, terrain.h, terrain.nx, terrain.ny)
 
     @staticmethod
     def disable_mujoco_pairs(mjm: mujoco.MjModel, terrain_geoms: list[int]) -> None:

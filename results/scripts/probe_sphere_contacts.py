@@ -51,9 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("probe_sphere_contacts.py: the env already uses sim.terrain_contacts: spheres")
     policy = probe_policy(env, args, oracle_inputs=True)
     sim, terrain = env.sim, env.terrain
-    geoms = [mujoco.mj_name2id(sim.mjm, mujoco.mjtObj.mjOBJ_GEOM, g.name) for g in terrain.geoms]
-    kernel = SphereTerrainContacts(sim.mjm, geoms, torch.as_tensor(terrain.heights, device=env.device),
-                                   terrain.x0, terrain.y0, terrain.h, terrain.nx, terrain.ny)
+    kernel = SphereTerrainContacts.for_terrain(sim.mjm, terrain, env.device)
     mjd = mujoco.MjData(sim.mjm)
     mujoco.mj_forward(sim.mjm, mjd)
     with wp.ScopedDevice(sim.wp_device):
