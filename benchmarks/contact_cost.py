@@ -37,9 +37,19 @@ from faultloco.envs import make_env
 SCENARIOS = ("standing", "hovering", "clear")
 
 
+CALL = "contact_cost.call"  # the profiler range around each measured call
+
+
 def _torch_kernel(name: str) -> bool:
     """Kernels that torch's own ops launched (the state restore), not MuJoCo-Warp's."""
     return "at::native" in name or "at::cuda" in name or name.startswith("Memcpy") or name.startswith("Memset")
+
+
+def counts_as_kernel(name: str, device_type: str) -> bool:
+    """A device event that is one of MuJoCo-Warp's kernels: not torch's, and not the ``CALL`` range, which the
+    profiler also puts on the GPU timeline (as a user annotation spanning the whole call; the twenty-eighth
+    session's first GPU run summed it in, about 36 ms of its 40 ms per step)."""
+    return device_type == "CUDA" and name != CALL and not _torch_kernel(name)
 
 
 def lifts(env, hover: float) -> dict[str, float]:  # noqa: ANN001
@@ -73,9 +83,9 @@ def profiled(fn, reps: int, before, cuda: bool) -> tuple[float, dict[str, float]
     attr = "device_time_total" if cuda else "cpu_time_total"
     if cuda:
         kernels = {e.key: getattr(e, attr) / reps / 1e3 for e in prof.key_averages()
-                   if e.device_type.name == "CUDA" and not _torch_kernel(e.key)}
+                   if counts_as_kernel(e.key, e.device_type.name)}
     else:  # Warp's CPU kernels are not profiler events: the wall time of the call
-        kernels = {e.key: getattr(e, attr) / reps / 1e3 for e in prof.key_averages() if e.key == "contact_cost.call"}
+        kernels = {e.key: getattr(e, attr) / reps / 1e3 for e in prof.key_averages() if e.key == CALL}
     return sum(kernels.values()), dict(sorted(kernels.items(), key=lambda kv: -kv[1]))
 
 
@@ -106,11 +116,11 @@ def measure(env, reps: int, hover: float, settle: int, top: int = 12) -> dict:  
                 pose(env, settled, lift)
 
             def call_step():
-                with torch.profiler.record_function("contact_cost.call"):
+                with torch.profiler.record_function(CALL):
                     mjw.step(sim.model, sim.data)
 
             def call_collision():
-                with torch.profiler.record_function("contact_cost.call"):
+                with torch.profiler.record_function(CALL):
                     collision_driver.collision(sim.model, sim.data)
 
             step_ms, step_kernels = profiled(call_step, reps, restore, cuda)

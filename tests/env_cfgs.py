@@ -9,3 +9,7 @@ SMALL_ROUGH = {
 }
 
 NO_RANDOMIZATION = {"randomization.enabled": False}
+
+# MuJoCo-Warp's own heightfield collision (go2_rough's default is the closed-form sphere contacts), for the tests of
+# that path: its pairs, blocks and contacts.
+MUJOCO_CONTACTS = {"sim.terrain_contacts": "mujoco"}

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from env_cfgs import SMALL_ROUGH
+from env_cfgs import MUJOCO_CONTACTS, SMALL_ROUGH
 
 BENCH = Path(__file__).parents[1] / "benchmarks" / "contact_cost.py"
 spec = importlib.util.spec_from_file_location("contact_cost", BENCH)
@@ -18,7 +18,7 @@ spec.loader.exec_module(contact_cost)
 def env():
     from faultloco.envs import make_env
 
-    return make_env("go2_rough", 2, "cpu", **SMALL_ROUGH)
+    return make_env("go2_rough", 2, "cpu", **SMALL_ROUGH, **MUJOCO_CONTACTS)  # the pairs are MuJoCo's
 
 
 def test_poses_contacts_and_restore(env):
@@ -35,3 +35,11 @@ def test_poses_contacts_and_restore(env):
     assert all(r["step_ms"] > 0 and r["collision_ms"] > 0 for r in out.values())
     after = env.sim.get_state()
     assert torch.equal(after["qpos"], before["qpos"]) and torch.equal(after["qvel"], before["qvel"])
+
+
+def test_only_mujoco_warps_device_kernels_are_summed():
+    """The profiler's range around each call is on the GPU timeline too; it is not a kernel (nor are torch's)."""
+    assert contact_cost.counts_as_kernel("ccd_hfield_kernel_cuda_kernel_forward", "CUDA")
+    assert not contact_cost.counts_as_kernel(contact_cost.CALL, "CUDA")
+    assert not contact_cost.counts_as_kernel("void at::native::elementwise_kernel<128, 2>", "CUDA")
+    assert not contact_cost.counts_as_kernel("ccd_hfield_kernel_cuda_kernel_forward", "CPU")

@@ -9,7 +9,7 @@ import torch
 
 from faultloco.envs import make_env
 
-from env_cfgs import NO_RANDOMIZATION, SMALL_ROUGH
+from env_cfgs import MUJOCO_CONTACTS, NO_RANDOMIZATION, SMALL_ROUGH
 
 HEALTHY = [{"pattern": "no_fail", "weight": 1.0}]
 STIFF = {"robot.kp": 80.0, "robot.kd": 2.0, "faults.set": HEALTHY, **NO_RANDOMIZATION}
@@ -407,7 +407,7 @@ def test_heightfield_blocks_pass_fewer_pairs_and_leave_the_physics_alone():
     on the one heightfield."""
     import warp as wp
 
-    cfg = {**STIFF, **SMALL_ROUGH}
+    cfg = {**STIFF, **SMALL_ROUGH, **MUJOCO_CONTACTS}  # the blocks are for MuJoCo-Warp's broadphase
     one, blocks = (make_env("go2_rough", 3, "cpu", **cfg, **{"terrain.hfield_block_tiles": k}) for k in (0, 1))
     assert blocks.sim.mjm.nhfield == 12 and one.sim.mjm.nhfield == 1
     for env in (one, blocks):

@@ -9,14 +9,17 @@ import torch
 import warp as wp
 from mujoco_warp._src import collision_driver
 
-from env_cfgs import SMALL_ROUGH
+from env_cfgs import MUJOCO_CONTACTS, SMALL_ROUGH
 from faultloco.envs import make_env
 from faultloco.envs.sphere_terrain import SphereTerrainContacts
+
+# The GPU machine's kit ships Warp without its LLVM CPU backend, so there only the CUDA test can run.
+on_warp_cpu = pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (LLVM) is not loaded")
 
 
 @pytest.fixture(scope="module")
 def env():
-    return make_env("go2_rough", 6, "cpu", **SMALL_ROUGH)
+    return make_env("go2_rough", 6, "cpu", **SMALL_ROUGH, **MUJOCO_CONTACTS)  # the reference: MuJoCo's contacts
 
 
 def closed_form(env, grid: torch.Tensor | None = None):
@@ -54,6 +57,7 @@ def deepest(d) -> dict[tuple[int, int], tuple[float, torch.Tensor]]:
     return out
 
 
+@on_warp_cpu
 def test_deepest_contact_of_each_sphere_is_mujocos(env):
     """Stumbling robots (random actions): the same touching spheres, and each one's deepest contact at the same
     distance and normal as MuJoCo-Warp's heightfield CCD at the same poses."""
@@ -73,6 +77,7 @@ def test_deepest_contact_of_each_sphere_is_mujocos(env):
     assert compared > 100
 
 
+@on_warp_cpu
 def test_a_sphere_gets_one_contact_per_face_direction(env):
     """On a flat grid a resting sphere gets one contact; in a V-shaped valley (two faces) two, one per face."""
     t = env.terrain
@@ -99,6 +104,7 @@ def test_a_sphere_gets_one_contact_per_face_direction(env):
             assert float(normals[0] @ normals[1]) == pytest.approx(0.0, abs=1e-5)  # the two faces' normals
 
 
+@on_warp_cpu
 def test_a_centre_below_the_surface_is_pushed_out_upwards(env):
     t = env.terrain
     kernel, scratch = closed_form(env, torch.zeros(t.ny, t.nx))
@@ -115,6 +121,7 @@ def test_a_centre_below_the_surface_is_pushed_out_upwards(env):
     assert torch.allclose(normal, torch.tensor((0.0, 0.0, 1.0)))
 
 
+@on_warp_cpu
 def test_the_env_steps_on_closed_form_contacts_alone():
     env = make_env("go2_rough", 2, "cpu", **SMALL_ROUGH, **{"sim.terrain_contacts": "spheres"})
     for _ in range(40):  # the robots land and stand
@@ -125,6 +132,7 @@ def test_the_env_steps_on_closed_form_contacts_alone():
     assert bool((env.sim.qpos[:, 2] > 0.05).all())  # held up by them
 
 
+@on_warp_cpu
 def test_bad_settings_name_the_problem():
     with pytest.raises(ValueError, match="terrain_contacts must be 'mujoco' or 'spheres'"):
         make_env("go2_rough", 1, "cpu", **SMALL_ROUGH, **{"sim.terrain_contacts": "boxes"})
@@ -135,9 +143,10 @@ def test_bad_settings_name_the_problem():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (run on the GPU machine)")
 def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     """On CUDA: the lockstep comparison of the first test, and the env step with the closed-form contacts replayed
-    from its CUDA graphs against the step with none (standing robots, no randomization: nothing for the contact order's
-    nondeterminism to amplify)."""
-    env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH)
+    from its CUDA graphs against the fully eager step. Standing robots, no randomization and no faults, so that no
+    episode ends: a reset's random draws inside a captured graph come from another Philox offset than the eager
+    step's (the first GPU run, with random faults, had 11 of 64 robots reset within 30 steps and diverge)."""
+    env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH, **MUJOCO_CONTACTS)
     kernel, scratch = closed_form(env)
     gen = torch.Generator(device="cuda").manual_seed(0)
     for _ in range(20):
@@ -147,12 +156,31 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
         ref, ours = deepest(env.sim.data), deepest(scratch)
         assert set(ref) == set(ours)
         assert all(ours[k][0] == pytest.approx(ref[k][0], abs=1e-4) for k in ref)
-    quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False}
+    quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False,
+             "faults.set": [{"pattern": "no_fail", "weight": 1.0}]}
     eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False, "sim.use_cuda_graph": False})
     graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True})
     zero = torch.zeros(64, 12, device="cuda")
     for _ in range(30):
-        eager.step(zero)
-        graph.step(zero)
+        done_eager, done_graph = eager.step(zero)[2], graph.step(zero)[2]
+        assert not done_eager.any() and not done_graph.any()
     assert graph._graph is not None
     torch.testing.assert_close(graph.sim.qpos, eager.sim.qpos, rtol=0, atol=1e-3)
+
+
+def test_new_rough_runs_default_to_the_closed_form_and_older_runs_keep_mujocos():
+    """go2_rough (and what inherits it) collides with the closed form; the plane task keeps MuJoCo's collision; a
+    run resolved before the setting existed (its resolved_task.yaml has no key) resumes and evaluates as it trained."""
+    from pathlib import Path
+
+    from faultloco.cli.common import load_run
+    from faultloco.config import load_named
+    from faultloco.envs.sim import SimCfg
+
+    assert load_named("task", "go2_rough")["sim"]["terrain_contacts"] == "spheres"
+    assert load_named("task", "go2_rough_release")["sim"]["terrain_contacts"] == "spheres"
+    assert load_named("task", "go2_flat")["sim"]["terrain_contacts"] == "mujoco"
+    pair = Path(__file__).parents[1] / "results" / "runs" / "go2_rough_release_pair_seed42"
+    old = load_run(next(p for p in sorted(pair.iterdir()) if p.is_dir()))
+    assert "terrain_contacts" not in old.task_cfg["sim"]
+    assert SimCfg.from_dict(old.task_cfg["sim"]).terrain_contacts == "mujoco"

@@ -6,6 +6,7 @@ terrain:
 
 sim:
   njmax: 160
+  terrain_contacts: mujoco   # the closed-form contacts are for a heightfield; a plane is MuJoCo's cheapest collision
 
 curriculum:
   mode: fixed                # levels mean nothing on a plane

@@ -19,7 +19,7 @@ sim:
   max_qvel: 100.0            # m/s | rad/s: a world above it is reset (a contact blow-up launches the robot before NaN)
   on_overflow: reset         # reset | raise: a world that dropped contacts/constraints is reset and counted
   max_contact_depth: 0.1     # m: deeper contacts are bogus (MuJoCo-Warp hfield collision) and dropped; null: off
-  terrain_contacts: mujoco   # mujoco: MuJoCo-Warp's heightfield CCD | spheres: closed-form sphere contacts (faultloco/envs/sphere_terrain.py; untrained)
+  terrain_contacts: spheres  # spheres: closed-form sphere-heightfield contacts (faultloco/envs/sphere_terrain.py; env step +33 %, same rewards: docs/benchmarks.md) | mujoco: MuJoCo-Warp's heightfield CCD (runs made before 2026-12-24, whose resolved_task.yaml lacks the key)
   contact_history: 3         # physics steps of contact-force history (IsaacLab's ContactSensor history_length)
   contact_force_threshold: 1.0  # N: a body is in contact above it (contact flags, feet air/contact timers)
   constants_refresh_interval: 24  # policy steps between recomputes of set_const's inverse weights after the resets' armature draws; 0: startup only

@@ -1,5 +1,5 @@
 """Sphere-on-heightfield contacts computed in closed form, in place of MuJoCo-Warp's general heightfield CCD
-(``sim.terrain_contacts: spheres``; off by default).
+(``sim.terrain_contacts: spheres``, the rough tasks' default; ``mujoco`` brings MuJoCo-Warp's back).
 
 Why: on an H100 MuJoCo-Warp's ``ccd_hfield_kernel`` is a third of the env step's kernel time (5.5 of 14.9 ms at
 16,384 envs, docs/benchmarks.md), though a walking robot touches the terrain with about two of its 23 spheres.

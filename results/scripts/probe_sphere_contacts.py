@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_probe_args(__doc__, argv, num_envs=64, steps=200)
     env, _ = probe_env(args)
     if env.sim.sphere_terrain is not None:
-        raise SystemExit("probe_sphere_contacts.py: the env already uses sim.terrain_contacts: spheres")
+        raise SystemExit("probe_sphere_contacts.py: the env already uses sim.terrain_contacts: spheres; run it with "
+                         "task.sim.terrain_contacts=mujoco")
     policy = probe_policy(env, args, oracle_inputs=True)
     sim, terrain = env.sim, env.terrain
     kernel = SphereTerrainContacts.for_terrain(sim.mjm, terrain, env.device)
