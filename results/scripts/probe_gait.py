@@ -1,0 +1,150 @@
+"""The gait of a trained run, per fault mode and foot, for checking that an env change leaves it alone (issue 6:
+"physics settings may be tuned only with evidence that the gait and the task are unchanged"):
+
+    python results/scripts/probe_gait.py --run RUN [--num-envs 256] [--steps 300] [--out gait.json] \
+        [task.sim.terrain_contacts=spheres ...]
+    python results/scripts/probe_gait.py --compare A.json B.json [--out diff.json]   # the largest changes
+
+Under the run's policy (label routing and true velocity for a MoE, so the policy and not its estimators is
+compared) it counts, after each policy step and leaving out the first ``--skip`` steps after each reset, per
+mode and foot: the duty factor (the share of steps the foot is in contact, by the env's own contact flag: net
+force above ``sim.contact_force_threshold``), the touchdowns per second, the mean swing and stance times (the
+env's air and contact timers, read at each touchdown and lift-off) and the mean swing peak above the stance
+height; and per mode the mean of each reward term per step (the env's weighted ``step_terms``). Run it twice
+with the same seed, once with the change as a task override, and compare the two JSON files with ``--compare``:
+per quantity the largest change over modes and feet (the failed legs' rare swings are left out of the swing and
+stance times where a foot touches down less than once a second, as a handful of events says little).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from faultloco.envs.faults import LEGS as FEET  # the env's foot order
+from probe_common import parse_probe_args, probe_env, probe_policy, write_probe_result
+
+def _mode_index(modes: list[str]) -> tuple[list[str], torch.Tensor]:
+    names = sorted(set(modes), key=modes.index)
+    return names, torch.tensor([names.index(m) for m in modes])
+
+
+GAIT = ("duty_factor", "touchdowns_per_s", "swing_time_s", "stance_time_s", "swing_peak_m")
+RARE_TOUCHDOWNS_PER_S = 1.0
+
+
+def compare_gaits(a: dict, b: dict) -> dict:
+    """{quantity: the largest |B - A| over modes and feet (reward terms: over modes and terms), where, A, B}."""
+    if set(a["modes"]) != set(b["modes"]):
+        raise SystemExit(f"probe_gait.py: modes differ: {sorted(a['modes'])} against {sorted(b['modes'])}")
+    out = {}
+    for key in (*GAIT, "reward_terms_per_step"):
+        best = None
+        for mode, ra in a["modes"].items():
+            rb = b["modes"][mode]
+            for name, va in ra[key].items():
+                rare = key in ("swing_time_s", "stance_time_s") and min(
+                    ra["touchdowns_per_s"][name], rb["touchdowns_per_s"][name]) < RARE_TOUCHDOWNS_PER_S
+                if rare:
+                    continue
+                d = abs(rb[key][name] - va)
+                if best is None or d > best["abs_diff"]:
+                    best = {"abs_diff": d, "mode": mode, "which": name, "a": va, "b": rb[key][name]}
+        out[key] = best
+    totals = {m: (sum(a["modes"][m]["reward_terms_per_step"].values()), sum(b["modes"][m]["reward_terms_per_step"].values()))
+              for m in a["modes"]}
+    out["reward_per_step"] = {m: {"a": ta, "b": tb} for m, (ta, tb) in totals.items()}
+    return out
+
+
+def main_compare(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description="the largest gait changes between two probe_gait.py results")
+    p.add_argument("--compare", nargs=2, type=Path, required=True, metavar=("A", "B"))
+    p.add_argument("--out", type=Path)
+    args = p.parse_args(argv)
+    a, b = (json.loads(path.read_text()) for path in args.compare)
+    result = {"a": str(args.compare[0]), "b": str(args.compare[1]), "largest": compare_gaits(a, b)}
+    for key, r in result["largest"].items():
+        if key != "reward_per_step":
+            print(f"{key:22s} {r['abs_diff']:.4f}  ({r['mode']}, {r['which']}: {r['a']:.4f} -> {r['b']:.4f})")
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import sys
+
+    argv = sys.argv[1:] if argv is None else argv
+    if "--compare" in argv:
+        return main_compare(argv)
+    args = parse_probe_args(__doc__, argv, num_envs=256, steps=300)
+    env, modes = probe_env(args)
+    policy = probe_policy(env, args, oracle_inputs=True)
+    names, mode_of = _mode_index(modes)
+    mode_of = mode_of.to(env.device)
+    s, feet = env.state, env.feet
+    M, T = len(names), len(env.rewards.names)
+    since_reset = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+    counted = torch.zeros(M, device=env.device)  # env-steps counted per mode
+    contact_steps = torch.zeros(M, 4, device=env.device)
+    touchdowns = torch.zeros(M, 4, device=env.device)
+    swing_sum = torch.zeros(M, 4, device=env.device)
+    liftoffs = torch.zeros(M, 4, device=env.device)
+    stance_sum = torch.zeros(M, 4, device=env.device)
+    peak_sum = torch.zeros(M, 4, device=env.device)
+    term_sum = torch.zeros(M, T, device=env.device)
+    prev = s.foot_contact.clone()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(args.steps):
+            swing_peak = feet.swing_peak_z.clone()  # the swing's peak before this step's touchdown resets it
+            obs, _, dones, _ = env.step(policy(obs))
+            done = dones.bool()
+            since_reset = torch.where(done, torch.zeros_like(since_reset), since_reset + 1)
+            keep = (since_reset > args.skip).float()
+            contact = s.foot_contact
+            down = (contact & ~prev).float() * keep[:, None]
+            up = (~contact & prev).float() * keep[:, None]
+            stance_z = torch.where(contact, s.foot_swing_peak_z, torch.zeros_like(swing_peak))
+            k = keep[:, None]
+            for m in range(M):
+                sel = (mode_of == m).float()[:, None]
+                counted[m] += (keep * sel[:, 0]).sum()
+                contact_steps[m] += (contact.float() * k * sel).sum(0)
+                touchdowns[m] += (down * sel).sum(0)
+                swing_sum[m] += (feet.last_air_time * down * sel).sum(0)
+                peak_sum[m] += ((swing_peak - stance_z) * down * sel).sum(0)
+                liftoffs[m] += (up * sel).sum(0)
+                stance_sum[m] += (feet.last_contact_time * up * sel).sum(0)
+                term_sum[m] += (env.rewards.step_terms * k * sel).sum(0)
+            prev = contact.clone()
+    if float(counted.min()) == 0:
+        raise SystemExit("probe_gait.py: a mode was never counted; lower --skip or raise --steps")
+    seconds = counted[:, None] * env.step_dt
+    per_mode = {}
+    for m, name in enumerate(names):
+        per_mode[name] = {
+            "env_steps": float(counted[m]),
+            "duty_factor": dict(zip(FEET, (contact_steps[m] / counted[m]).tolist())),
+            "touchdowns_per_s": dict(zip(FEET, (touchdowns[m] / seconds[m]).tolist())),
+            "swing_time_s": dict(zip(FEET, (swing_sum[m] / touchdowns[m].clamp(min=1)).tolist())),
+            "stance_time_s": dict(zip(FEET, (stance_sum[m] / liftoffs[m].clamp(min=1)).tolist())),
+            "swing_peak_m": dict(zip(FEET, (peak_sum[m] / touchdowns[m].clamp(min=1)).tolist())),
+            "reward_terms_per_step": dict(zip(env.rewards.names, (term_sum[m] / counted[m]).tolist())),
+        }
+    result = {"run": str(args.run_info.path), "num_envs": args.num_envs, "steps": args.steps, "skip": args.skip,
+              "seed": args.seed, "overrides": args.task_overrides, "modes": per_mode}
+    for name, r in per_mode.items():
+        row = lambda key: " ".join(f"{v:.3f}" for v in r[key].values())  # noqa: E731
+        print(f"{name:8s} duty {row('duty_factor')} | touchdowns/s {row('touchdowns_per_s')} | "
+              f"swing s {row('swing_time_s')} | peak m {row('swing_peak_m')}")
+    write_probe_result(args, result)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
