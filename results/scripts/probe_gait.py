@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import torch
@@ -76,8 +77,6 @@ def main_compare(argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import sys
-
     argv = sys.argv[1:] if argv is None else argv
     if "--compare" in argv:
         return main_compare(argv)
@@ -85,45 +84,39 @@ def main(argv: list[str] | None = None) -> int:
     env, modes = probe_env(args)
     policy = probe_policy(env, args, oracle_inputs=True)
     names, mode_of = _mode_index(modes)
-    mode_of = mode_of.to(env.device)
+    one_hot = (mode_of.to(env.device)[:, None] == torch.arange(len(names), device=env.device)).float()  # [N, M]
     s, feet = env.state, env.feet
-    M, T = len(names), len(env.rewards.names)
+    sums = {}  # per mode (rows): sums over the counted env-steps
+
+    def add(name: str, x: torch.Tensor) -> None:
+        sums[name] = sums.get(name, 0) + one_hot.T @ x
+
     since_reset = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
-    counted = torch.zeros(M, device=env.device)  # env-steps counted per mode
-    contact_steps = torch.zeros(M, 4, device=env.device)
-    touchdowns = torch.zeros(M, 4, device=env.device)
-    swing_sum = torch.zeros(M, 4, device=env.device)
-    liftoffs = torch.zeros(M, 4, device=env.device)
-    stance_sum = torch.zeros(M, 4, device=env.device)
-    peak_sum = torch.zeros(M, 4, device=env.device)
-    term_sum = torch.zeros(M, T, device=env.device)
     prev = s.foot_contact.clone()
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(args.steps):
             swing_peak = feet.swing_peak_z.clone()  # the swing's peak before this step's touchdown resets it
             obs, _, dones, _ = env.step(policy(obs))
-            done = dones.bool()
-            since_reset = torch.where(done, torch.zeros_like(since_reset), since_reset + 1)
-            keep = (since_reset > args.skip).float()
+            since_reset = torch.where(dones.bool(), torch.zeros_like(since_reset), since_reset + 1)
+            keep = (since_reset > args.skip).float()[:, None]
             contact = s.foot_contact
-            down = (contact & ~prev).float() * keep[:, None]
-            up = (~contact & prev).float() * keep[:, None]
-            stance_z = torch.where(contact, s.foot_swing_peak_z, torch.zeros_like(swing_peak))
-            k = keep[:, None]
-            for m in range(M):
-                sel = (mode_of == m).float()[:, None]
-                counted[m] += (keep * sel[:, 0]).sum()
-                contact_steps[m] += (contact.float() * k * sel).sum(0)
-                touchdowns[m] += (down * sel).sum(0)
-                swing_sum[m] += (feet.last_air_time * down * sel).sum(0)
-                peak_sum[m] += ((swing_peak - stance_z) * down * sel).sum(0)
-                liftoffs[m] += (up * sel).sum(0)
-                stance_sum[m] += (feet.last_contact_time * up * sel).sum(0)
-                term_sum[m] += (env.rewards.step_terms * k * sel).sum(0)
+            down, up = (contact & ~prev).float() * keep, (~contact & prev).float() * keep
+            add("counted", keep)
+            add("contact_steps", contact.float() * keep)
+            add("touchdowns", down)
+            add("swing", feet.last_air_time * down)
+            add("peak", (swing_peak - s.foot_swing_peak_z) * down)  # in stance the peak is the foot's height
+            add("liftoffs", up)
+            add("stance", feet.last_contact_time * up)
+            add("terms", env.rewards.step_terms * keep)
             prev = contact.clone()
+    counted = sums["counted"][:, 0]
     if float(counted.min()) == 0:
         raise SystemExit("probe_gait.py: a mode was never counted; lower --skip or raise --steps")
+    touchdowns, liftoffs = sums["touchdowns"], sums["liftoffs"]
+    contact_steps, swing_sum, peak_sum = sums["contact_steps"], sums["swing"], sums["peak"]
+    stance_sum, term_sum = sums["stance"], sums["terms"]
     seconds = counted[:, None] * env.step_dt
     per_mode = {}
     for m, name in enumerate(names):
