@@ -16,6 +16,7 @@ overflow check every ``env.overflow_check_interval`` steps with ``sim.on_overflo
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from rsl_rl.env import VecEnv
@@ -41,7 +42,7 @@ from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
 
 ENV_KEYS = {"episode_length_s", "overflow_check_interval", "seed", "init_height", "spawn_xy_range", "cuda_graph",
-            "compile_rewards", "base_velocity_point"}
+            "compile_rewards", "compile_step", "base_velocity_point"}
 ROBOT_KEYS = {"kp", "kd"}
 ACTION_KEYS = {"clip", "ema_alpha", "scale"}
 TOP_KEYS = {
@@ -93,6 +94,7 @@ class FaultLocoEnv(VecEnv):
         self._graph = None
         self._graph_log: PackedLog | None = None  # the captured step's log, copied out once per step
         self._eager_steps = 0
+        self._setup_step_compile(env_cfg.get("compile_step", "auto"))
         self._reset_all()
 
     # ------------------------------------------------------------------ construction
@@ -182,6 +184,52 @@ class FaultLocoEnv(VecEnv):
         self._spawn_anchor = torch.zeros(1, dtype=torch.int32, device=dev)
         self._spawn_yaw = torch.zeros(n, device=dev)
 
+    def _setup_step_compile(self, setting) -> None:
+        """env.compile_step: true, false or auto (the default: on when the env step is captured on CUDA).
+
+        torch.compile fuses the torch work before and after the physics into a few dozen kernels between its graph
+        breaks (each random draw from the env's generator, each Warp launch), where the eager step launches about
+        500: in a captured step every kernel is a graph node of a few µs however little it does. Outside a CUDA
+        graph the compiled step would run its guards at every step, so auto leaves it eager there. The first step
+        is the compile; under auto a compile that fails restores the state from before that step, warns and goes
+        on eagerly."""
+        if setting not in (True, False, "auto"):
+            raise ValueError(f"env.compile_step must be true, false or auto, got {setting!r}")
+        self.step_compiled = setting is True or (setting == "auto" and self._use_env_graph)
+        """Whether the torch work of the step runs through torch.compile (False again after a fallback)."""
+        self._compile_fallback = setting == "auto"
+        self._compile_untried = self.step_compiled  # the first compiled step keeps a way back
+        self._compiled_pre = torch.compile(self._pre_physics, dynamic=False) if self.step_compiled else None
+        self._compiled_post = torch.compile(self._post_physics, dynamic=False) if self.step_compiled else None
+
+    def _run_pre_physics(self, actions: torch.Tensor) -> None:
+        (self._compiled_pre if self.step_compiled else self._pre_physics)(actions)
+
+    def _run_post_physics(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        return (self._compiled_post if self.step_compiled else self._post_physics)()
+
+    def _eager_step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """One step outside the env graph (compiled or not); the first compiled one may fall back (compile_step)."""
+        if not self._compile_untried:
+            self._run_pre_physics(actions)
+            self.sim.step()
+            return self._run_post_physics()
+        self._compile_untried = False
+        saved = (self.get_state(), self.get_sim_state()) if self._compile_fallback else None
+        try:
+            self._run_pre_physics(actions)
+            self.sim.step()
+            return self._run_post_physics()
+        except Exception as e:  # noqa: BLE001 - any compiler failure: the eager step is the same function
+            if saved is None:
+                raise
+            warnings.warn(f"torch.compile of the env step failed ({type(e).__name__}: {e}); stepping eagerly "
+                          f"(set env.compile_step=false to skip the attempt)", stacklevel=3)
+            self.set_state(saved[0])
+            self.set_sim_state(saved[1])
+            self.step_compiled = False
+            return self._eager_step(actions)
+
     def _reward_compile_args(self, setting) -> dict:
         """env.compile_rewards: true (compile, and raise if it fails), false, or auto (the default: compile on
         CUDA, where the fused terms save about 0.3 ms of each captured step; eager, with a warning, if the
@@ -212,9 +260,10 @@ class FaultLocoEnv(VecEnv):
         self.default_joint_pos = go2.DEFAULT_JOINT_POS_TYPE_MAJOR.to(dev)
         self.saturation_nominal = go2.TORQUE_LIMITS_TYPE_MAJOR.to(dev)
         self.episode_length = torch.zeros(n, dtype=torch.long, device=dev)
-        self.actions = torch.zeros(n, 12, device=dev)
-        self.prev_actions = torch.zeros(n, 12, device=dev)
-        self.prev_prev_actions = torch.zeros(n, 12, device=dev)
+        # this step's actions, the last step's and the one's before, as views of one buffer: a step shifts it with one
+        # copy (three chained copies between buffers are what inductor miscompiled, docs/benchmarks.md)
+        self._action_history = torch.zeros(n, 3, 12, device=dev)
+        self.actions, self.prev_actions, self.prev_prev_actions = self._action_history.unbind(1)
         self.kp_scale = torch.ones(n, 12, device=dev)
         self.kd_scale = torch.ones(n, 12, device=dev)
         self.spawn_xy = torch.zeros(n, 2, device=dev)
@@ -276,9 +325,7 @@ class FaultLocoEnv(VecEnv):
             obs, rewards, dones = obs.clone(), rewards.clone(), dones.clone()
             extras = {"time_outs": extras["time_outs"].clone(), "log": self._graph_log.unpack()}
         else:
-            self._pre_physics(actions.to(self.device))
-            self.sim.step()
-            obs, rewards, dones, extras = self._post_physics()
+            obs, rewards, dones, extras = self._eager_step(actions.to(self.device))
             self._eager_steps += 1
             if self._use_env_graph and self._eager_steps >= 2:
                 self._capture_step()
@@ -363,10 +410,10 @@ class FaultLocoEnv(VecEnv):
     def _capture_step(self) -> None:
         self._actions_in = torch.zeros(self.num_envs, self.num_actions, device=self.device)
         self._wp_graphs = []
-        pre, _ = self._capture(lambda: self._pre_physics(self._actions_in))
+        pre, _ = self._capture(lambda: self._run_pre_physics(self._actions_in))
 
         def post_physics():
-            out = self._post_physics()
+            out = self._run_post_physics()
             return out, PackedLog(out[3]["log"])  # stacked inside the graph, so a step copies it out once
 
         post, (out, self._graph_log) = self._capture(post_physics)
@@ -377,9 +424,7 @@ class FaultLocoEnv(VecEnv):
         noisy = self.randomizer.action_noise(raw)
         clipped = noisy.clamp(-self.action_clip, self.action_clip)
         filtered = self.ema_alpha * clipped + (1.0 - self.ema_alpha) * self.actions
-        self.prev_prev_actions.copy_(self.prev_actions)
-        self.prev_actions.copy_(self.actions)
-        self.actions.copy_(clipped)
+        self._action_history.copy_(torch.stack((clipped, self.actions, self.prev_actions), dim=1))
         target = self.default_joint_pos + self.action_scale * filtered
         f = self.faults
         torch.where(f.lock_mask, f.lock_pos, target, out=self.sim.target)
@@ -538,9 +583,7 @@ class FaultLocoEnv(VecEnv):
         masked_assign(self.spawn_xy, mask.unsqueeze(-1), xy)
         self.curriculum.start_paths(mask, yaw)
 
-        m = mask.unsqueeze(-1)
-        for buf in (self.actions, self.prev_actions, self.prev_prev_actions):
-            buf.masked_fill_(m, 0.0)
+        self._action_history.masked_fill_(mask.view(-1, 1, 1), 0.0)
         self.episode_length.masked_fill_(mask, 0)
         self.feet.reset(mask, qpos[:, 2:3].expand(-1, 4) - self.init_height)
         self.randomizer.redraw_reset(mask)

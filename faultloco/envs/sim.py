@@ -391,6 +391,7 @@ class Simulation:
     def synchronize(self) -> None:
         wp.synchronize_device(self.wp_device)
 
+    @torch.compiler.disable  # MuJoCo-Warp launches: torch.compile of the env step runs them as they are
     def refresh(self) -> None:
         """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets)."""
         if self.external_capture:

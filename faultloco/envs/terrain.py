@@ -510,6 +510,7 @@ class Terrain:
         upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)
         return torch.where(fx >= fy, lower, upper)
 
+    @torch.compiler.disable  # a Warp kernel: torch.compile of the env step calls it as it is
     def sample_around(
         self,
         anchors_xy: torch.Tensor,
