@@ -131,3 +131,21 @@ def test_compile_step_true_raises_a_failed_compile():
     env._compiled_post = failing_post
     with pytest.raises(RuntimeError, match="inductor exploded"):
         env.step(torch.zeros(2, 12))
+
+
+def test_play_and_refine_leave_the_step_uncompiled_unless_asked():
+    """A 1,000-step evaluation gains under a second from the compiled step and pays 15-60 s to compile it."""
+    import argparse
+
+    from faultloco.cli.common import without_step_compile
+    from faultloco.cli.play import _eval_task_cfg
+    from faultloco.envs import make_task_cfg
+
+    cfg = make_task_cfg("go2_rough", {})
+    assert cfg["env"]["compile_step"] == "auto"
+    assert without_step_compile(dict(cfg, env=dict(cfg["env"])), [])["env"]["compile_step"] is False
+    assert without_step_compile(dict(cfg, env=dict(cfg["env"])), ["env.compile_step=auto"])["env"]["compile_step"] == "auto"
+    args = argparse.Namespace(onset="reset", seed=0, eval_noise="on")
+    assert _eval_task_cfg(cfg, args, [])["env"]["compile_step"] is False
+    assert _eval_task_cfg(cfg, args, ["env.compile_step=true"], shipped="go2_rough")["env"]["compile_step"] is True
+    assert cfg["env"]["compile_step"] == "auto"  # the run's own config is left as it was

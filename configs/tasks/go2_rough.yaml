@@ -52,7 +52,7 @@ env:
   cuda_graph: true
   base_velocity_point: com   # com: the base COM's velocity, IsaacLab's root_lin_vel_b (the reference); origin: the base frame's origin (runs before the fifteenth session)
   compile_rewards: auto      # torch.compile the reward terms into fused kernels: auto = on CUDA only (H100: env step +2 %, first step +15-25 s), true, false
-  compile_step: auto         # torch.compile the torch work around the physics (about 500 kernels -> a few dozen): auto = when the step is captured on CUDA, true, false
+  compile_step: auto         # torch.compile the torch work around the physics (about 500 kernels -> about 190; H200: env step +6 %, first step +11-48 s): auto = when the step is captured on CUDA, true, false
   seed: 42
 
 robot:

@@ -78,6 +78,15 @@ def resolve_task_cfg(base: dict | str, overrides: list[str], shipped: str | None
     return apply_overrides(cfg, overrides, source="task config", newer=_shipped_cfg("task", shipped))
 
 
+def without_step_compile(task_cfg: dict, overrides: list[str]) -> dict:
+    """``env.compile_step: false`` unless one of the (prefix-free) task ``overrides`` sets it: for the short runs of
+    faultloco-play and faultloco-refine, where compiling the step (15-60 s per process on an H200) costs far more
+    than it saves (about 0.9 ms per step at 16,384 envs, docs/benchmarks.md)."""
+    if not any(item.split("=", 1)[0] == "env.compile_step" for item in overrides):
+        task_cfg.setdefault("env", {})["compile_step"] = False
+    return task_cfg
+
+
 def resolve_agent_cfg(base: dict | str, overrides: list[str], shipped: str | None = None) -> dict:
     """An agent (train_cfg) config by name or dict, with overrides applied; ``shipped`` as for tasks."""
     if isinstance(base, str):

@@ -37,6 +37,7 @@ from faultloco.cli.common import (
     resolve_task_cfg,
     run_cli,
     split_overrides,
+    without_step_compile,
     timestamp,
     versions,
     write_json,
@@ -122,7 +123,8 @@ def _eval_task_cfg(task_cfg: dict, args: argparse.Namespace, overrides: list[str
     ]
     if args.onset == "random":
         eval_ovr.append("faults.onset.probability=1.0")
-    return resolve_task_cfg(copy.deepcopy(task_cfg), eval_ovr + overrides, shipped=shipped)
+    return without_step_compile(resolve_task_cfg(copy.deepcopy(task_cfg), eval_ovr + overrides, shipped=shipped),
+                                overrides)
 
 
 def _prepare(args: argparse.Namespace) -> tuple[list[dict], Path]:

@@ -34,6 +34,7 @@ from faultloco.cli.common import (
     load_run,
     read_checkpoint,
     resolve_task_cfg,
+    without_step_compile,
     run_cli,
     split_overrides,
     versions,
@@ -131,7 +132,8 @@ def refine(args: argparse.Namespace, argv: list[str] | None) -> int:
     ckpt_path = find_checkpoint(run.path, args.checkpoint)
     ckpt = read_checkpoint(ckpt_path)
     agent_cfg = _refined_agent_cfg(run.agent_cfg, args.mask_terms)
-    task_cfg = resolve_task_cfg(copy.deepcopy(run.task_cfg), [f"env.seed={args.seed}"] + task_ovr, shipped=run.task)
+    task_cfg = without_step_compile(
+        resolve_task_cfg(copy.deepcopy(run.task_cfg), [f"env.seed={args.seed}"] + task_ovr, shipped=run.task), task_ovr)
 
     # -- build, load, refine
     torch.manual_seed(args.seed)

@@ -187,9 +187,9 @@ class FaultLocoEnv(VecEnv):
     def _setup_step_compile(self, setting) -> None:
         """env.compile_step: true, false or auto (the default: on when the env step is captured on CUDA).
 
-        torch.compile fuses the torch work before and after the physics into a few dozen kernels between its graph
-        breaks (each random draw from the env's generator, each Warp launch), where the eager step launches about
-        500: in a captured step every kernel is a graph node of a few µs however little it does. Outside a CUDA
+        torch.compile fuses the torch work before and after the physics into about 190 kernels (CPU count) between
+        its graph breaks (each random draw from the env's generator, each Warp launch), where the eager step launches
+        about 500: in a captured step every kernel is a graph node of a few µs however little it does. Outside a CUDA
         graph the compiled step would run its guards at every step, so auto leaves it eager there. The first step
         is the compile; under auto a compile that fails restores the state from before that step, warns and goes
         on eagerly."""
