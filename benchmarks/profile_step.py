@@ -13,6 +13,11 @@ phase's torch ops under ``top_ops_by_phase``: the ops called directly in the pha
 device time of the kernels each launched (its nested ops' included), and ``torch_ops_ms``, their sum, so the
 rest of the phase's span is Warp kernels and gaps. On CPU it reports CPU time instead (useful only as a smoke
 test).
+
+``--captured`` profiles the step as training runs it instead: captured into its CUDA graphs (``env.cuda_graph``
+as the task sets it) and, with ``env.compile_step`` at its default, compiled. A graph replay has no phase ranges,
+so only the kernel sum, the launch count and the kernel list are reported: what is left of the step's kernels
+once they are fused (inductor's are named ``triton_*``).
 """
 
 from __future__ import annotations
@@ -67,17 +72,21 @@ def main() -> None:
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--top-ops", type=int, default=8, help="torch ops listed per phase")
     p.add_argument("--out", default=None)
+    p.add_argument("--captured", action="store_true", help="the captured (and compiled) step, without phase ranges")
     p.add_argument("overrides", nargs="*", help="task overrides, e.g. terrain.hfield_block_tiles=3")
     args = p.parse_args()
     cuda = args.device.startswith("cuda")
     overrides = {".".join(k): v for k, v in map(parse_override, args.overrides)}
-    env = make_env(args.task, args.num_envs, args.device, **{**overrides, "env.cuda_graph": False})
+    if not args.captured:
+        overrides["env.cuda_graph"] = False
+    env = make_env(args.task, args.num_envs, args.device, **overrides)
     gen = torch.Generator(device=args.device).manual_seed(0)
     actions = lambda: 0.5 * torch.randn(args.num_envs, env.num_actions, device=args.device, generator=gen)  # noqa: E731
     for _ in range(5):
         env.step(actions())
-    wrap_phases(env, PHASES + EXTRA, record_function)
-    labels = [label for _, _, label in PHASES + EXTRA]
+    labels = [] if args.captured else [label for _, _, label in PHASES + EXTRA]
+    if not args.captured:
+        wrap_phases(env, PHASES + EXTRA, record_function)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
     if cuda:
         torch.cuda.synchronize()
@@ -95,7 +104,8 @@ def main() -> None:
     total_device = sum(getattr(e, attr) for e in all_kernels)
     ops_by_phase = phase_ops(prof.events(), labels, attr, args.steps, args.top_ops)
     result = {
-        "task": args.task, "num_envs": args.num_envs, "steps": args.steps,
+        "task": args.task, "num_envs": args.num_envs, "steps": args.steps, "captured": args.captured,
+        "step_compiled": env.step_compiled,
         "device": torch.cuda.get_device_name() if cuda else "cpu",
         "unit": "ms per env step (" + ("kernel time on the device" if cuda else "CPU time") + ")",
         "per_phase_ms": dict(sorted(per_phase.items(), key=lambda kv: -kv[1])),

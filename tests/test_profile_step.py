@@ -33,3 +33,15 @@ def test_phase_ops_sums_each_phases_own_ops_per_step() -> None:
     assert set(rewards) == {"aten::cat", "aten::exp"}
     assert ops["rewards"]["ops_per_step"] == 2 and ops["state"]["ops_per_step"] == 2
     assert ops["state"]["torch_ops_ms"] == state["aten::mul"]["ms_per_step"] > 0
+
+
+def test_captured_profile_runs_without_phase_ranges(monkeypatch, capsys) -> None:
+    """--captured (a smoke test on CPU, where nothing is captured): no phases, the step's compile setting reported."""
+    import json
+
+    monkeypatch.setattr(sys, "argv", ["profile_step.py", "--task", "go2_flat", "--num-envs", "4", "--steps", "2",
+                                      "--device", "cpu", "--captured"])
+    profile_step.main()
+    result = json.loads(capsys.readouterr().out)
+    assert result["captured"] is True and result["step_compiled"] is False  # auto: only a captured CUDA step
+    assert result["per_phase_ms"] == {} and result["top_ops_by_phase"] == {}
