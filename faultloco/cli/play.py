@@ -37,9 +37,9 @@ from faultloco.cli.common import (
     resolve_task_cfg,
     run_cli,
     split_overrides,
-    without_step_compile,
     timestamp,
     versions,
+    without_step_compile,
     write_json,
 )
 

@@ -34,11 +34,11 @@ from faultloco.cli.common import (
     load_run,
     read_checkpoint,
     resolve_task_cfg,
-    without_step_compile,
     run_cli,
     split_overrides,
     versions,
     without_captured_update,
+    without_step_compile,
     write_json,
     write_yaml,
 )
