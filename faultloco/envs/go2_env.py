@@ -210,12 +210,11 @@ class FaultLocoEnv(VecEnv):
 
     def _eager_step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """One step outside the env graph (compiled or not); the first compiled one may fall back (compile_step)."""
-        if not self._compile_untried:
-            self._run_pre_physics(actions)
-            self.sim.step()
-            return self._run_post_physics()
-        self._compile_untried = False
-        saved = (self.get_state(), self.get_sim_state()) if self._compile_fallback else None
+        saved = None
+        if self._compile_untried:
+            self._compile_untried = False
+            if self._compile_fallback:
+                saved = (self.get_state(), self.get_sim_state())
         try:
             self._run_pre_physics(actions)
             self.sim.step()
