@@ -349,7 +349,7 @@ class FaultLocoEnv(VecEnv):
         overflowed = self.sim.overflowed_worlds() if self._reset_overflow else torch.zeros_like(nonfinite)
         untrusted = nonfinite | runaway | overflowed
         self._sanitize(nonfinite)
-        self.sim.refresh()
+        self.sim.refresh(state_only=True)  # for the rewards; the refresh after the resets is the full one
         self.episode_length += 1
         self._update_state(advance_timers=True, height_scan=False)
         self.faults.step(self.episode_length, self.state.joint_pos)  # onsets reach the actuator in _reset_envs

@@ -25,11 +25,12 @@ import numpy as np
 import torch
 import warp as wp
 
-from faultloco.envs import contact_filter
+from faultloco.envs import contact_filter, kinematics_seam
 from faultloco.envs.actuator import MAX_DELAY, pd_dc_motor_kernel
 from faultloco.envs.contact_sensor import contact_sensor_kernel
 from faultloco.envs.inplace import masked_assign
 from faultloco.envs.sphere_terrain import SphereTerrainContacts
+from faultloco.envs.state_kinematics import state_kinematics
 from faultloco.envs.terrain import Terrain
 
 wp.config.enable_backward = False  # no autodiff through the simulator: compiles faster
@@ -98,6 +99,11 @@ class SimCfg:
     # Policy steps between recomputes of MuJoCo's inertia-derived constants (set_const: the joint and body inverse
     # weights that scale the constraints' softness) after the resets' armature draws; 0: at startup only.
     constants_refresh_interval: int = 24
+    # The first physics step of a policy step skips MuJoCo-Warp's kinematics passes (body poses, subtree COM,
+    # cdof, cvel) when the refresh at the end of the last policy step computed them from the same qpos and qvel;
+    # a device-side check recomputes them if either changed since (faultloco/envs/kinematics_seam.py). The
+    # physics is bit-identical; false: every mjw.step computes them.
+    reuse_kinematics: bool = True
     batched_fields: list[str] = field(
         default_factory=lambda: [
             "geom_friction", "body_mass", "body_ipos", "body_inertia",
@@ -120,6 +126,8 @@ class SimCfg:
             raise ValueError(f"sim.max_qvel must be positive, got {out.max_qvel!r}")
         if out.max_contact_depth is not None and not out.max_contact_depth > 0:
             raise ValueError(f"sim.max_contact_depth must be positive or null, got {out.max_contact_depth!r}")
+        if not isinstance(out.reuse_kinematics, bool):
+            raise ValueError(f"sim.reuse_kinematics must be true or false, got {out.reuse_kinematics!r}")
         if not (isinstance(out.contact_history, int) and out.contact_history >= 1):
             raise ValueError(f"sim.contact_history must be a whole number of physics steps >= 1, "
                              f"got {out.contact_history!r}")
@@ -195,9 +203,10 @@ class Simulation:
                 self.sphere_terrain.install(self.data)
             if cfg.max_contact_depth is not None:
                 contact_filter.install(self.data, cfg.max_contact_depth, self._dropped_contacts)
+            self._make_kinematics_reuse(cfg.reuse_kinematics)
         self._make_views()
         self._step_graph = None
-        self._refresh_graph = None
+        self._refresh_graphs: dict[bool, object] = {}  # by state_only
         self._bare_graph = None
         self.external_capture = False  # True while an outer CUDA graph (the env's) records our launches
         self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
@@ -274,6 +283,18 @@ class Simulation:
                         for name in ("air_time", "contact_time", "last_air_time", "last_contact_time")}
         self._num_timed = len(timed)
 
+    def _make_kinematics_reuse(self, enabled: bool) -> None:
+        """The refresh's qpos/qvel, whether no step ran since it, and the flag the first substep's check sets."""
+        self._reuse_kinematics = enabled
+        if not enabled:
+            return
+        kinematics_seam.install()
+        d = self.data
+        self._qpos_at_refresh = wp.zeros_like(d.qpos)
+        self._qvel_at_refresh = wp.zeros_like(d.qvel)
+        self._kinematics_valid = wp.zeros(1, dtype=int)  # 1: the refresh's kinematics are in d, no step since
+        self._kinematics_stale = wp.zeros(1, dtype=int)
+
     def _make_views(self) -> None:
         t = wp.to_torch
         d, m = self.data, self.model
@@ -333,7 +354,10 @@ class Simulation:
                 ],
                 outputs=[d.ctrl, self._applied],
             )
-            mjw.step(m, d)
+            if substep == 0 and self._reuse_kinematics:
+                self._step_reusing_kinematics()
+            else:
+                mjw.step(m, d)
             wp.launch(
                 contact_sensor_kernel,
                 dim=(self.num_worlds, self.num_contact_bodies),
@@ -342,12 +366,34 @@ class Simulation:
                 outputs=[self._peak_force, self._last_force, *self._timers.values()],
             )
 
+    def _step_reusing_kinematics(self) -> None:
+        """One mjw.step whose kinematics passes run only if qpos/qvel changed since the last refresh."""
+        m, d = self.model, self.data
+        self._kinematics_stale.zero_()
+        wp.launch(
+            kinematics_seam.kinematics_stale_kernel,
+            dim=(self.num_worlds, max(m.nq, m.nv)),
+            inputs=[self._kinematics_valid, d.qpos, self._qpos_at_refresh, d.qvel, self._qvel_at_refresh],
+            outputs=[self._kinematics_stale],
+        )
+        with kinematics_seam.reusing(d, self._kinematics_stale):
+            mjw.step(m, d)
+        self._kinematics_valid.zero_()
+
     def _launch_refresh(self) -> None:
         """Body and site poses and velocities from the current qpos/qvel (mjw.step leaves them one substep old)."""
         m, d = self.model, self.data
         mjw.kinematics(m, d)
         mjw.com_pos(m, d)
         mjw.com_vel(m, d)
+        if self._reuse_kinematics:  # the next step's first substep may skip recomputing them
+            wp.copy(self._qpos_at_refresh, d.qpos)
+            wp.copy(self._qvel_at_refresh, d.qvel)
+            self._kinematics_valid.fill_(1)
+
+    def _invalidate_kinematics(self) -> None:
+        if self._reuse_kinematics:
+            self._kinematics_valid.zero_()
 
     def _capture(self, fn):
         fn()  # warm-up: compiles and loads every kernel outside the capture
@@ -392,23 +438,30 @@ class Simulation:
         wp.synchronize_device(self.wp_device)
 
     @torch.compiler.disable  # MuJoCo-Warp launches: torch.compile of the env step runs them as they are
-    def refresh(self) -> None:
-        """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets)."""
+    def refresh(self, state_only: bool = False) -> None:
+        """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets).
+        ``state_only``: only what the env's state reads, without the geom poses and composite inertias
+        (:mod:`faultloco.envs.state_kinematics`): for a pass that a full refresh follows before the next step."""
+        launch = self._launch_state_refresh if state_only else self._launch_refresh
         if self.external_capture:
-            self._launch_refresh()
+            launch()
             return
         with wp.ScopedDevice(self.wp_device):
             if self.use_graph:
-                if self._refresh_graph is None:
-                    self._refresh_graph = self._capture(self._launch_refresh)
-                wp.capture_launch(self._refresh_graph)
+                if state_only not in self._refresh_graphs:
+                    self._refresh_graphs[state_only] = self._capture(launch)
+                wp.capture_launch(self._refresh_graphs[state_only])
             else:
-                self._launch_refresh()
+                launch()
+
+    def _launch_state_refresh(self) -> None:
+        state_kinematics(self.model, self.data)
 
     def set_constants(self) -> None:
         """Recompute mass-dependent constants after body masses / COMs changed (domain randomization)."""
         with wp.ScopedDevice(self.wp_device):
             mjw.set_const(self.model, self.data)
+            self._invalidate_kinematics()  # it ran kinematics at qpos0 (and restored them): recompute to be safe
 
     def refresh_inertia_constants(self) -> None:
         """Recompute the constants that follow the armature (set_const's INERT0 group) for every world. About 300
@@ -416,6 +469,7 @@ class Simulation:
         as before: the next step recomputes everything it reads from qpos and qvel."""
         with wp.ScopedDevice(self.wp_device):
             mjw.set_const(self.model, self.data, groups=mjw.SetConstGroup.INERT0)
+            self._invalidate_kinematics()
 
     # ------------------------------------------------------------------ state for exact resume
     # Everything a step reads that an earlier step wrote: the solver's warm start, the actuator's delay line and
