@@ -17,7 +17,9 @@ test).
 ``--captured`` profiles the step as training runs it instead: captured into its CUDA graphs (``env.cuda_graph``
 as the task sets it) and, with ``env.compile_step`` at its default, compiled. A graph replay has no phase ranges,
 so only the kernel sum, the launch count and the kernel list are reported: what is left of the step's kernels
-once they are fused (inductor's are named ``triton_*``).
+once they are fused (inductor's are named ``triton_*``). ``kernels_by_kind`` splits the kernel sum and the
+launches between MuJoCo-Warp's Warp kernels, faultloco's own, inductor's, torch's other kernels and the memsets
+and copies (use ``--top 200`` to list every kernel by name).
 """
 
 from __future__ import annotations
@@ -36,6 +38,44 @@ from faultloco.envs import make_env
 from op_count import PHASES, wrap_phases  # noqa: E402  (benchmarks/ is the working directory or on sys.path)
 
 EXTRA = [("sim", "step", "physics"), ("sim", "refresh", "kinematics_refresh")]
+KINDS = ("mujoco_warp", "faultloco_warp", "inductor", "torch", "memset_memcpy")
+
+
+def own_warp_kernels() -> set[str]:
+    """The names of faultloco's own Warp kernels (a CUDA kernel is named ``<name>_<hash>_cuda_kernel_forward``)."""
+    import importlib
+    import pkgutil
+
+    import warp as wp
+
+    import faultloco.envs as envs
+
+    names = set()
+    for info in pkgutil.iter_modules(envs.__path__):
+        module = importlib.import_module(f"faultloco.envs.{info.name}")
+        names.update(obj.key for obj in vars(module).values() if isinstance(obj, wp.Kernel))
+    return names
+
+
+def kernel_kind(name: str, own: set[str]) -> str:
+    """Which library a kernel of the profile belongs to, from its name (one of ``KINDS``)."""
+    if name.startswith("triton_"):
+        return "inductor"
+    if name.lower().startswith(("memset", "memcpy")):
+        return "memset_memcpy"
+    if name.endswith("_cuda_kernel_forward"):
+        return "faultloco_warp" if name.rsplit("_", 4)[0] in own else "mujoco_warp"
+    return "torch"
+
+
+def kernels_by_kind(kernels: list[tuple[str, float, int]], own: set[str], steps: int) -> dict[str, dict]:
+    """Kernel time (ms) and launches per env step by kind, from (name, total µs, count) of every kernel."""
+    out = {k: {"ms_per_step": 0.0, "launches_per_step": 0.0} for k in KINDS}
+    for name, total_us, count in kernels:
+        entry = out[kernel_kind(name, own)]
+        entry["ms_per_step"] += total_us / steps / 1e3
+        entry["launches_per_step"] += count / steps
+    return out
 
 
 def phase_ops(events, labels: list[str], attr: str, steps: int, top: int) -> dict[str, dict]:  # noqa: ANN001
@@ -111,6 +151,8 @@ def main() -> None:
         "per_phase_ms": dict(sorted(per_phase.items(), key=lambda kv: -kv[1])),
         "all_kernels_ms": total_device / args.steps / 1e3 if cuda else None,
         "kernel_launches_per_step": sum(e.count for e in all_kernels) / args.steps if cuda else None,
+        "kernels_by_kind": kernels_by_kind([(e.key, getattr(e, attr), e.count) for e in all_kernels],
+                                           own_warp_kernels(), args.steps) if cuda else None,
         "top_kernels": [{"name": e.key[:120], "ms_per_step": getattr(e, attr) / args.steps / 1e3, "calls": e.count}
                         for e in kernels],
         "top_ops_by_phase": ops_by_phase,

@@ -45,3 +45,22 @@ def test_captured_profile_runs_without_phase_ranges(monkeypatch, capsys) -> None
     result = json.loads(capsys.readouterr().out)
     assert result["captured"] is True and result["step_compiled"] is False  # auto: only a captured CUDA step
     assert result["per_phase_ms"] == {} and result["top_ops_by_phase"] == {}
+
+
+def test_kernels_are_split_by_the_library_that_launched_them() -> None:
+    own = profile_step.own_warp_kernels()
+    assert {"sphere_heightfield_kernel", "pd_dc_motor_kernel", "kinematics_stale_kernel"} <= own
+    kernels = [
+        ("sphere_heightfield_kernel_094f40c7_cuda_kernel_forward", 400.0, 8),
+        ("_kinematics_branch_95f8028e_cuda_kernel_forward", 100.0, 12),
+        ("_update_gradient_JTDAJ_dense_tiled__locals__kernel_aa2a2b25_cuda_kernel_forward", 60.0, 8),
+        ("triton_poi_fused_addcmul_index_0", 20.0, 4),
+        ("void at::native::vectorized_elementwise_kernel<4, at::native::CUDAFunctor_add<float>>", 10.0, 2),
+        ("memset32", 4.0, 98),
+        ("Memcpy DtoD (Device -> Device)", 6.0, 2),
+    ]
+    kinds = profile_step.kernels_by_kind(kernels, own, steps=2)
+    assert kinds["faultloco_warp"] == {"ms_per_step": 0.2, "launches_per_step": 4.0}
+    assert kinds["mujoco_warp"]["ms_per_step"] == 0.08 and kinds["mujoco_warp"]["launches_per_step"] == 10.0
+    assert kinds["inductor"]["ms_per_step"] == 0.01 and kinds["torch"]["launches_per_step"] == 1.0
+    assert kinds["memset_memcpy"]["launches_per_step"] == 50.0

@@ -159,7 +159,8 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False,
              "faults.set": [{"pattern": "no_fail", "weight": 1.0}]}
     eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False, "sim.use_cuda_graph": False})
-    graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True})
+    # compile_step off: inductor's cold compile of the step (about a minute) is tests/test_step_compile.py's subject
+    graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True, "env.compile_step": False})
     zero = torch.zeros(64, 12, device="cuda")
     for _ in range(30):
         done_eager, done_graph = eager.step(zero)[2], graph.step(zero)[2]
