@@ -3,11 +3,13 @@
 One policy step (docs/architecture.md):
 
     actions -> noise, clip, EMA, scale -> joint targets (locked joints: their brake targets)
-      -> captured graph: decimation x (actuator kernel; mjw.step; contact peaks)
-      -> untrusted worlds flagged (non-finite, |qvel| > sim.max_qvel, overflowed) -> kinematics refresh
+      -> captured graph: decimation x (actuator kernel; mjw.step; contact peaks), the first mjw.step reusing
+         the last full refresh's kinematics where qpos/qvel are unchanged (sim.reuse_kinematics)
+      -> untrusted worlds flagged (non-finite, |qvel| > sim.max_qvel, overflowed) -> state-only kinematics refresh
       -> StepState (contacts, timers, terrain heights)
       -> fault onsets -> terminations -> rewards -> reset done worlds (curriculum, faults,
-         randomization, commands) -> command schedule -> pushes -> observation groups (TensorDict)
+         randomization, commands) -> command schedule -> pushes -> full kinematics refresh
+      -> observation groups (TensorDict)
 
 Everything per step is batched torch or Warp on the env's device, with no host sync; the only sync is the
 overflow check every ``env.overflow_check_interval`` steps with ``sim.on_overflow: raise``.
