@@ -102,7 +102,8 @@ class SimCfg:
     # The first physics step of a policy step skips MuJoCo-Warp's kinematics passes (body poses, subtree COM,
     # cdof, cvel) when the refresh at the end of the last policy step computed them from the same qpos and qvel;
     # a device-side check recomputes them if either changed since (faultloco/envs/kinematics_seam.py). The
-    # physics is bit-identical; false: every mjw.step computes them.
+    # physics is bit-identical; false: every mjw.step computes them. Off on CUDA without use_cuda_graph, where the
+    # check would be read back to the host at every step.
     reuse_kinematics: bool = True
     batched_fields: list[str] = field(
         default_factory=lambda: [
@@ -182,6 +183,7 @@ class Simulation:
         self._configure_options(mjm, cfg)
         self.mjm = mjm
         self.sphere_terrain = self._sphere_terrain(mjm, cfg, terrain)
+        self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
 
         with wp.ScopedDevice(self.wp_device):
             batch = {name: num_worlds for name in (*cfg.batched_fields, *self._PER_WORLD_CONSTANTS)}
@@ -203,13 +205,13 @@ class Simulation:
                 self.sphere_terrain.install(self.data)
             if cfg.max_contact_depth is not None:
                 contact_filter.install(self.data, cfg.max_contact_depth, self._dropped_contacts)
-            self._make_kinematics_reuse(cfg.reuse_kinematics)
+            # uncaptured on CUDA the skip's condition would be read back to the host at every step: no reuse there
+            self._make_kinematics_reuse(cfg.reuse_kinematics and (self.use_graph or not self.wp_device.is_cuda))
         self._make_views()
         self._step_graph = None
         self._refresh_graphs: dict[bool, object] = {}  # by state_only
         self._bare_graph = None
         self.external_capture = False  # True while an outer CUDA graph (the env's) records our launches
-        self.use_graph = cfg.use_cuda_graph and self.wp_device.is_cuda and wp.is_mempool_enabled(self.wp_device)
 
     # ------------------------------------------------------------------ setup
     def _sphere_terrain(self, mjm: mujoco.MjModel, cfg: SimCfg,
