@@ -13,6 +13,7 @@ import torch
 import warp as wp
 
 from env_cfgs import SMALL_ROUGH
+from env_tensors import step_tensors
 from faultloco.envs import kinematics_seam, make_env
 from faultloco.envs.sim import SimCfg
 
@@ -23,22 +24,9 @@ SHORT_EPISODES = {**SMALL_ROUGH, "env.episode_length_s": 0.2}  # every robot res
 def _tensors(env, out) -> dict[str, torch.Tensor]:
     """Every tensor of the env's and the simulation's state, the kinematics in MuJoCo's data, the outputs."""
     obs, rewards, dones, _ = out
-    flat: dict[str, torch.Tensor] = {}
-
-    def walk(prefix, value):
-        if isinstance(value, torch.Tensor):
-            flat[prefix] = value
-        elif isinstance(value, dict):
-            for key, item in value.items():
-                walk(f"{prefix}/{key}", item)
-
-    walk("state", env.get_state())
-    walk("sim", env.get_sim_state())
-    walk("obs", dict(obs.items()))
-    for name in ("xpos", "xquat", "site_xpos", "subtree_com", "cvel", "sensordata", "peak_contact_force"):
-        flat[f"data/{name}"] = getattr(env.sim, name)
-    flat["rewards"], flat["dones"] = rewards, dones
-    return flat
+    data = {name: getattr(env.sim, name)
+            for name in ("xpos", "xquat", "site_xpos", "subtree_com", "cvel", "sensordata", "peak_contact_force")}
+    return step_tensors(env, obs, rewards, dones, data=data)
 
 
 def _unequal(a: dict, b: dict) -> list[str]:

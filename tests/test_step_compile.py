@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from env_cfgs import SMALL_ROUGH
+from env_tensors import step_tensors
 from faultloco.envs import make_env
 
 N_ENVS = 8
@@ -24,21 +25,8 @@ SHORT_EPISODES = {**SMALL_ROUGH, "env.episode_length_s": 0.2}
 
 def _flat(env, obs, rewards, dones) -> dict[str, torch.Tensor]:
     """Every tensor of the env's state, its actuator inputs, this step's outputs, by name."""
-    out: dict[str, torch.Tensor] = {}
-
-    def walk(prefix, value):
-        if isinstance(value, torch.Tensor):
-            out[prefix] = value
-        elif isinstance(value, dict):
-            for key, item in value.items():
-                walk(f"{prefix}/{key}", item)
-
-    walk("state", env.get_state())
-    walk("sim", env.get_sim_state())
-    walk("actuator", {k: getattr(env.sim, k) for k in ("kp", "kd", "saturation", "target", "xfrc_applied")})
-    walk("obs", dict(obs.items()))
-    out["rewards"], out["dones"] = rewards, dones
-    return out
+    actuator = {k: getattr(env.sim, k) for k in ("kp", "kd", "saturation", "target", "xfrc_applied")}
+    return step_tensors(env, obs, rewards, dones, actuator=actuator)
 
 
 def _differences(eager: dict, compiled: dict) -> dict[str, float]:
