@@ -158,3 +158,17 @@ def test_the_state_only_refresh_computes_what_the_state_reads_as_the_full_one(en
         assert torch.equal(v, old[k]), f"{k} was recomputed"
     sim.refresh()
     assert not torch.equal(wp.to_torch(d.geom_xpos), old["geom_xpos"]), "pose b should move the geoms"
+
+
+def test_a_failed_capture_of_the_reusing_step_names_the_setting(env_pair, monkeypatch):
+    _, reuse = env_pair
+    sim = reuse.sim
+
+    def no_conditional_nodes(fn):
+        raise RuntimeError("conditional graph nodes need CUDA 12.4")
+
+    monkeypatch.setattr(sim, "_capture", no_conditional_nodes)
+    monkeypatch.setattr(sim, "use_graph", True)  # as on CUDA, where the physics step is captured
+    monkeypatch.setattr(sim, "_step_graph", None)
+    with pytest.raises(RuntimeError, match=r"retry with task\.sim\.reuse_kinematics=false"):
+        sim.step()

@@ -417,10 +417,21 @@ class Simulation:
         with wp.ScopedDevice(self.wp_device):
             if self.use_graph:
                 if self._step_graph is None:
-                    self._step_graph = self._capture(self._launch_step)
+                    self._step_graph = self._capture_step()
                 wp.capture_launch(self._step_graph)
             else:
                 self._launch_step()
+
+    def _capture_step(self):  # noqa: ANN202
+        try:
+            return self._capture(self._launch_step)
+        except Exception as err:
+            if not self._reuse_kinematics:
+                raise
+            raise RuntimeError(
+                f"capturing the physics step failed ({type(err).__name__}: {err}); sim.reuse_kinematics puts a "
+                "conditional node (wp.capture_if, CUDA 12.4+) in it: retry with task.sim.reuse_kinematics=false"
+            ) from err
 
     def _launch_bare(self) -> None:
         for _ in range(self.decimation):
