@@ -33,8 +33,14 @@ mkdir -p /tmp/suite && cp "$OUT"/equiv_*.json /tmp/suite/ 2>/dev/null
 step equiv_random 120 python benchmarks/graph_equivalence.py --num-envs 512 --steps 30 --out "$OUT/equiv_random.json"
 # the captured PPO update (with and without captured gathers) against the eager one, MoE and MLP, small sizes
 step gpu_tests 240 python -m pytest -q -p no:cacheprovider tests/test_gpu_capture.py
+# the captured env step with and without the kinematics reuse, bit for bit; the closed-form contacts against MuJoCo's
+step gpu_env_tests 180 python -m pytest -q -p no:cacheprovider tests/test_kinematics_reuse.py \
+  tests/test_sphere_terrain.py -k gpu
 step env_graph 150 python -m faultloco.cli.bench --task go2_rough --num-envs 4096 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph.json" env.cuda_graph=true
+# the first physics step computing its own kinematics again (sim.reuse_kinematics=false): compare with env_graph
+step env_graph_noreuse 150 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \
+  --out "$OUT/env_graph_noreuse.json" env.cuda_graph=true sim.reuse_kinematics=false
 step env_graph_compiled 240 python -m faultloco.cli.bench --task go2_rough --num-envs 16384 --steps 100 --warmup 20 \
   --out "$OUT/env_graph_compiled.json" env.cuda_graph=true env.compile_rewards=true  # fused reward terms
 # the Newton loop of a captured step waits for the slowest world: other caps (results/scripts/probe_solver.py,

@@ -18,6 +18,7 @@ from faultloco.envs import kinematics_seam, make_env
 from faultloco.envs.sim import SimCfg
 
 N_ENVS = 6
+on_warp_cpu = pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (LLVM) is not loaded")
 SHORT_EPISODES = {**SMALL_ROUGH, "env.episode_length_s": 0.2}  # every robot resets at its tenth step
 
 
@@ -40,6 +41,7 @@ def env_pair():
     return full, reuse
 
 
+@on_warp_cpu
 def test_reusing_the_refresh_kinematics_is_bit_identical(env_pair):
     full, reuse = env_pair
     assert reuse.sim._reuse_kinematics and not full.sim._reuse_kinematics
@@ -57,6 +59,7 @@ def test_reusing_the_refresh_kinematics_is_bit_identical(env_pair):
     assert skipped >= 12, f"the reuse skipped the kinematics in only {skipped} of 14 steps"
 
 
+@on_warp_cpu
 def test_qpos_or_qvel_written_between_steps_recompute_the_kinematics(env_pair):
     full, reuse = env_pair
     gen = torch.Generator().manual_seed(1)
@@ -73,6 +76,7 @@ def test_qpos_or_qvel_written_between_steps_recompute_the_kinematics(env_pair):
         assert not differ, f"after a {write} write: {differ[:8]}"
 
 
+@on_warp_cpu
 def test_a_step_without_a_refresh_in_between_recomputes(env_pair):
     _, reuse = env_pair
     reuse.sim.step()  # the env's refresh ran before this one
@@ -81,6 +85,7 @@ def test_a_step_without_a_refresh_in_between_recomputes(env_pair):
     assert int(reuse.sim._kinematics_stale.numpy()[0]) == 1
 
 
+@on_warp_cpu
 def test_outside_the_reusing_step_the_seam_calls_mujoco_warp(env_pair):
     """set_const (at qpos0) and the refresh go through the wrapped functions; they must still compute."""
     _, reuse = env_pair
@@ -130,6 +135,7 @@ def test_on_the_gpu_the_captured_steps_with_and_without_the_reuse_are_bit_identi
     assert int(reuse.sim._kinematics_stale.numpy()[0]) == 0, "the captured step did not reuse the kinematics"
 
 
+@on_warp_cpu
 def test_the_state_only_refresh_computes_what_the_state_reads_as_the_full_one(env_pair):
     """The refresh before the rewards leaves out the geom poses and composite inertias; every field the state
     reads must come out bit for bit as the full refresh's, and the two left out must keep their old values."""
@@ -160,6 +166,7 @@ def test_the_state_only_refresh_computes_what_the_state_reads_as_the_full_one(en
     assert not torch.equal(wp.to_torch(d.geom_xpos), old["geom_xpos"]), "pose b should move the geoms"
 
 
+@on_warp_cpu
 def test_a_failed_capture_of_the_reusing_step_names_the_setting(env_pair, monkeypatch):
     _, reuse = env_pair
     sim = reuse.sim
