@@ -100,7 +100,7 @@ def test_outside_the_reusing_step_the_seam_calls_mujoco_warp(env_pair):
     assert int(sim._kinematics_valid.numpy()[0]) == 0, "set_const ran kinematics at qpos0: the reuse must not trust d"
 
 
-def test_reusing_outside_an_installed_seam_and_bad_settings_are_named():
+def test_a_bad_setting_is_named_and_the_data_is_tagged_only_inside_reusing():
     with pytest.raises(ValueError, match="sim.reuse_kinematics must be true or false"):
         SimCfg.from_dict({"reuse_kinematics": "yes"})
     guard = wp.zeros(1, dtype=int, device="cpu")
