@@ -399,6 +399,7 @@ sim:
   contact_history: 3
   contact_force_threshold: 1.0
   constants_refresh_interval: 24
+  reuse_kinematics: false
 terrain:
   kind: heightfield
   num_rows: 10
@@ -472,6 +473,7 @@ env:
   base_velocity_point: com
   compile_rewards: false
   seed: 42
+  compile_step: false
 robot:
   kp: 20.0
   kd: 1.5
