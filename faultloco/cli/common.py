@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import yaml
 
+from faultloco.atomic import publish
 from faultloco.config import ConfigError, agent_names, apply_overrides, load_named, parse_yaml, task_names
 
 RUN_FILES = ("run.json", "resolved_task.yaml", "resolved_agent.yaml")
@@ -263,7 +264,7 @@ def atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)

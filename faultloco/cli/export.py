@@ -17,6 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from faultloco.atomic import publish
 from faultloco.cli.common import (
     CLIError,
     build_env,
@@ -112,7 +113,7 @@ def write_onnx_metadata(path: Path, meta: dict) -> None:
     os.close(fd)
     try:
         onnx.save(model, tmp)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -152,7 +153,7 @@ def export(args: argparse.Namespace) -> int:
               "outputs": {o.name: [d if isinstance(d, int) else str(d) for d in o.shape] for o in sess.get_outputs()}}
         meta = deployment_metadata(env, policy, run, ckpt_path, int(ckpt["iter"]), io)
         write_onnx_metadata(Path(tmp), meta)
-        os.replace(tmp, out)
+        publish(tmp, out)
     finally:
         for leftover in (tmp, tmp + ".data"):
             if os.path.exists(leftover):

@@ -15,6 +15,8 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
+from faultloco.atomic import publish
+
 __all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_algorithm_cfg_from_env",
            "fill_model_cfg_from_env",
            "masked_term_columns", "policy_only_checkpoint", "PolicyOnlyCheckpointError"]
@@ -370,7 +372,7 @@ def atomic_torch_save(obj: dict, path: str) -> None:
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
