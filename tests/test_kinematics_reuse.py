@@ -1,12 +1,17 @@
 """sim.reuse_kinematics: the first physics step of a policy step may skip MuJoCo-Warp's kinematics passes, which
-the refresh after the resets computed from the same qpos and qvel; the physics must be bit-identical.
+the refresh after the resets computed from the same qpos and qvel; the physics must not change.
 
-Two envs with the same seed step in lockstep, one with the reuse and one without: every tensor of their state
-and outputs must be equal, bit for bit, over steps with resets inside them (0.2 s episodes), and after qpos or
-qvel are written from outside between steps (the device-side check must then recompute the kinematics).
+On CPU, where MuJoCo-Warp is deterministic, two envs with the same seed step in lockstep, one with the reuse and one
+without: every tensor of their state and outputs must be equal, bit for bit, over steps with resets inside them
+(0.2 s episodes), and after qpos or qvel are written from outside between steps (the device-side check must then
+recompute the kinematics). On CUDA, whose contact order is not deterministic, the reuse is held to the spread of
+two plain runs instead.
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -16,6 +21,8 @@ from env_cfgs import SMALL_ROUGH
 from env_tensors import step_tensors
 from faultloco.envs import kinematics_seam, make_env
 from faultloco.envs.sim import SimCfg
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # graph_equivalence
 
 N_ENVS = 6
 on_warp_cpu = pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (LLVM) is not loaded")
@@ -116,23 +123,35 @@ def test_a_bad_setting_is_named_and_the_data_is_tagged_only_inside_reusing():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (run on the GPU machine)")
-def test_on_the_gpu_the_captured_steps_with_and_without_the_reuse_are_bit_identical():
-    """Captured on CUDA (the skip is a conditional graph node there): two envs of the same seed, one reusing, step
-    the same random actions through resets; every tensor must be equal. Both capture their random draws at the
-    same points, so their Philox offsets match."""
+def test_on_the_gpu_the_reuse_moves_worlds_no_further_than_gpu_nondeterminism():
+    """Captured on CUDA, where the skip is a conditional graph node. MuJoCo-Warp's contact order on the GPU is not
+    bit-deterministic, so two envs of one seed differ from their first step even without the reuse (the thirtieth
+    session's bit-for-bit version of this test failed at step 0 that way). Three envs step the same random actions
+    through resets, an outside write to every world's joints (step 20) and a constants refresh (step 24): the
+    reuse's per-world qpos distance from a plain env must stay within 10x a second plain env's
+    (benchmarks/graph_equivalence.py's verdict). Kinematics left stale after the write would move every world."""
+    from graph_equivalence import summarize, verdict, world_distance
+
     cfg = {**SHORT_EPISODES, "env.cuda_graph": True, "env.compile_step": False}
-    full = make_env("go2_rough", 64, "cuda", **cfg, **{"sim.reuse_kinematics": False})
-    reuse = make_env("go2_rough", 64, "cuda", **cfg, **{"sim.reuse_kinematics": True})
+    envs = {name: make_env("go2_rough", 64, "cuda", **cfg, **{"sim.reuse_kinematics": name == "reuse"})
+            for name in ("full", "control", "reuse")}
     gen = torch.Generator(device="cuda").manual_seed(0)
+    steps = {"control": [], "reuse": []}
     resets = 0
     for i in range(30):
+        if i == 20:  # between two replays: the check inside the graph has to notice it
+            for env in envs.values():
+                env.sim.qpos[:, 7:] += 0.1
         actions = 1.5 * torch.randn(64, 12, device="cuda", generator=gen)
-        a, b = full.step(actions), reuse.step(actions)
-        resets += int(a[2].sum())
-        differ = _unequal(_tensors(full, a), _tensors(reuse, b))
-        assert not differ, f"step {i}: {differ[:8]}"
-    assert reuse._graph is not None and resets >= 64
-    assert int(reuse.sim._kinematics_stale.numpy()[0]) == 0, "the captured step did not reuse the kinematics"
+        out = {name: env.step(actions) for name, env in envs.items()}
+        resets += int(out["full"][2].sum())
+        if i == 20:
+            assert int(envs["reuse"].sim._kinematics_stale.numpy()[0]) == 1, "the outside write went unnoticed"
+        for name in steps:
+            steps[name].append(summarize(world_distance(envs["full"], envs[name])))
+    assert envs["reuse"]._graph is not None and resets >= 64
+    assert int(envs["reuse"].sim._kinematics_stale.numpy()[0]) == 0, "the captured step did not reuse the kinematics"
+    assert verdict(steps["reuse"], steps["control"], floor=1e-4), {"reuse": steps["reuse"], "control": steps["control"]}
 
 
 @on_warp_cpu
