@@ -23,7 +23,7 @@ sim:
   contact_history: 3         # physics steps of contact-force history (IsaacLab's ContactSensor history_length)
   contact_force_threshold: 1.0  # N: a body is in contact above it (contact flags, feet air/contact timers)
   constants_refresh_interval: 24  # policy steps between recomputes of set_const's inverse weights after the resets' armature draws; 0: startup only
-  reuse_kinematics: true     # the first physics step reuses the post-reset refresh's kinematics (bit-identical; a device check recomputes them if qpos/qvel changed): predicted -0.26 ms per step at 16,384 envs on an H100, not yet measured (docs/benchmarks.md)
+  reuse_kinematics: true     # the first physics step reuses the post-reset refresh's kinematics (bit-identical on CPU; a device check recomputes them if qpos/qvel changed): -0.17 ms per step at 16,384 envs on an H200, env / bare 0.793 -> 0.802 (docs/benchmarks.md, thirty-first session)
 
 terrain:
   kind: heightfield          # one shared heightfield (see faultloco/envs/terrain.py for why not boxes)

@@ -102,7 +102,8 @@ class SimCfg:
     # The first physics step of a policy step skips MuJoCo-Warp's kinematics passes (body poses, subtree COM,
     # cdof, cvel) when the refresh at the end of the last policy step computed them from the same qpos and qvel;
     # a device-side check recomputes them if either changed since (faultloco/envs/kinematics_seam.py). The
-    # physics is bit-identical; false: every mjw.step computes them. Off on CUDA without use_cuda_graph, where the
+    # physics is bit-identical on CPU; tests/test_kinematics_reuse.py holds the CUDA path to the GPU's own
+    # run-to-run spread. false: every mjw.step computes them. Off on CUDA without use_cuda_graph, where the
     # check would be read back to the host at every step.
     reuse_kinematics: bool = True
     batched_fields: list[str] = field(
