@@ -220,11 +220,11 @@ def test_verdicts_change_nothing_and_judge_by_either_rule():
     tc = make(n=3, mode="tracking")
     tc.levels.copy_(torch.tensor([0, 3, 9]))
     tc.path_xy.copy_(torch.tensor([[2.0, 0.0]] * 3))
-    state = tc.generator.get_state()
+    state = tc.random.generator.get_state()
     distance, speed, time_out = torch.tensor([0.1, 1.9, 5.0]), torch.full((3,), 0.3), torch.ones(3, dtype=torch.bool)
     assert tc.verdicts(distance, speed, 20.0, time_out).tolist() == [-1, 1, 1]  # a demotion at level 0 counts too
     assert tc.verdicts(distance, speed, 20.0, time_out, mode="game").tolist() == [-1, -1, 1]  # 3 m needed, 4 m up
-    assert tc.levels.tolist() == [0, 3, 9] and torch.equal(tc.generator.get_state(), state)
+    assert tc.levels.tolist() == [0, 3, 9] and torch.equal(tc.random.generator.get_state(), state)
     with pytest.raises(ValueError, match="no promote/demote rule"):
         tc.verdicts(distance, speed, 20.0, time_out, mode="random_capped")
 

@@ -82,7 +82,8 @@ def test_compile_step_setting_is_checked_and_auto_stays_eager_on_cpu(rough_env):
 
 def test_a_failed_compile_under_auto_restores_the_state_and_steps_eagerly():
     """A compile that fails after it has changed the state (as a graph break's first half would): the step is run
-    again eagerly from the state before it, so the env steps exactly as an eager one."""
+    again eagerly from the state before it, so the env steps exactly as an eager one. The first step runs eagerly
+    and records the random draws (step_random.py); the second is the compile."""
     reference = make_env("go2_flat", 4, "cpu", **{"env.compile_step": False})
     env = make_env("go2_flat", 4, "cpu", **{"env.compile_step": False})
     env.step_compiled, env._compile_fallback, env._compile_untried = True, True, True  # as auto on CUDA sets them
@@ -94,6 +95,8 @@ def test_a_failed_compile_under_auto_restores_the_state_and_steps_eagerly():
 
     env._compiled_post = failing_post
     actions = 0.3 * torch.ones(4, 12)
+    env.step(actions), reference.step(actions)  # recorded eagerly: nothing compiled yet
+    assert env.step_compiled and env._compile_untried and {"pre", "post"} <= env.random.tapes.keys()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         obs, rewards, dones, _ = env.step(actions)
@@ -105,7 +108,7 @@ def test_a_failed_compile_under_auto_restores_the_state_and_steps_eagerly():
     assert torch.allclose(rewards, ref_rewards) and torch.equal(dones, ref_dones)
     assert torch.allclose(obs["policy"], ref_obs["policy"])
     env.step(actions)  # and goes on eagerly
-    assert torch.equal(env.episode_length, torch.full((4,), 2, dtype=torch.long))
+    assert torch.equal(env.episode_length, torch.full((4,), 3, dtype=torch.long))
 
 
 def test_compile_step_true_raises_a_failed_compile():
@@ -117,6 +120,7 @@ def test_compile_step_true_raises_a_failed_compile():
         raise RuntimeError("inductor exploded")
 
     env._compiled_post = failing_post
+    env.step(torch.zeros(2, 12))  # the first step records the random draws eagerly
     with pytest.raises(RuntimeError, match="inductor exploded"):
         env.step(torch.zeros(2, 12))
 

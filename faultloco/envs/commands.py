@@ -14,6 +14,7 @@ import torch
 from faultloco.config import merge_defaults as _merge
 from faultloco.envs.inplace import masked_assign
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.step_random import StepRandom
 
 _DEFAULTS = {
     "ranges": {"lin_vel_x": [-0.3, 0.3], "lin_vel_y": [-0.25, 0.25], "ang_vel_z": [-0.3, 0.3]},
@@ -28,11 +29,12 @@ _DEFAULTS = {
 class CommandManager:
     """Samples and schedules per-env velocity commands; ``commands`` [N,3] is updated in place."""
 
-    def __init__(self, cfg: dict | None, num_envs: int, device: torch.device | str, generator: torch.Generator):
+    def __init__(self, cfg: dict | None, num_envs: int, device: torch.device | str,
+                 generator: torch.Generator | StepRandom):
         self.cfg = _merge(_DEFAULTS, cfg, "commands")
         self.num_envs = num_envs
         self.device = torch.device(device)
-        self.generator = generator
+        self.random = StepRandom.wrap(generator, device)
         r = self.cfg["ranges"]
         lows_highs = [r["lin_vel_x"], r["lin_vel_y"], r["ang_vel_z"]]
         self.low = torch.tensor([lh[0] for lh in lows_highs], dtype=torch.float, device=self.device)
@@ -57,14 +59,14 @@ class CommandManager:
         if count is None:
             count = round(float(self.cfg["standing_fraction"]) * self.num_envs)
         count = min(max(int(count), 0), self.num_envs)
-        ids = torch.randperm(self.num_envs, device=self.device, generator=self.generator)[:count]
+        ids = torch.randperm(self.num_envs, device=self.device, generator=self.random.generator)[:count]
         standing = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         standing[ids] = True
         return standing
 
     def _sample(self) -> torch.Tensor:
         """A fresh command for every env, U(low, high) per component."""
-        u = torch.rand(self.num_envs, 3, device=self.device, generator=self.generator)
+        u = self.random.rand(self.num_envs, 3)
         return self.low + (self.high - self.low) * u
 
     def _publish(self, standing: torch.Tensor, envs: torch.Tensor | None = None) -> None:

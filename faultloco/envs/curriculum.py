@@ -33,6 +33,7 @@ import torch
 from faultloco.envs.faults import EXPERT_NAMES, canonical_name
 from faultloco.envs.inplace import masked_assign
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.step_random import StepRandom
 
 MODES = ("game", "tracking", "random_capped", "fixed")
 
@@ -70,7 +71,7 @@ class TerrainCurriculum:
         num_rows: int,
         num_cols: int,
         device: torch.device | str,
-        generator: torch.Generator,
+        generator: torch.Generator | StepRandom,
         tile_size: float = 8.0,
     ):
         self.cfg = _merge(_DEFAULTS, cfg, "curriculum")
@@ -80,7 +81,7 @@ class TerrainCurriculum:
             raise ValueError(f"curriculum.beyond_top must be 'redraw' or 'stay', got {self.cfg['beyond_top']!r}")
         self.num_envs, self.num_rows, self.num_cols = num_envs, num_rows, num_cols
         self.device = torch.device(device)
-        self.generator = generator
+        self.random = StepRandom.wrap(generator, device)
         self.promote_distance = float(self.cfg["promote_fraction_of_tile"]) * tile_size
         self.expert_caps = self._expert_cap_table()
         self.class_caps: torch.Tensor | None = None
@@ -118,7 +119,7 @@ class TerrainCurriculum:
 
     def _uniform_upto(self, cap: torch.Tensor) -> torch.Tensor:
         """Uniform integer in [0, cap] per env (inclusive)."""
-        u = torch.rand(self.num_envs, device=self.device, generator=self.generator)
+        u = self.random.rand(self.num_envs)
         return torch.minimum((u * (cap + 1).float()).long(), cap)
 
     def reset_levels(

@@ -33,6 +33,7 @@ import yaml
 from faultloco.config import merge_defaults as _merge
 from faultloco.envs.inplace import masked_assign
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
+from faultloco.envs.step_random import StepRandom
 
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_TYPES = ("hip", "thigh", "calf")
@@ -242,14 +243,14 @@ class FaultManager:
         cfg: dict | None,
         num_envs: int,
         device: torch.device | str,
-        generator: torch.Generator,
+        generator: torch.Generator | StepRandom,
         step_dt: float = 0.02,
         default_joint_pos: torch.Tensor | None = None,
     ):
         self.cfg = _merge(_DEFAULTS, cfg, "faults")
         self.num_envs = num_envs
         self.device = torch.device(device)
-        self.generator = generator
+        self.random = StepRandom.wrap(generator, device)
         self.step_dt = float(step_dt)
         self._init_onset()
         self._init_tables(resolve_fault_set(self.cfg["set"]))
@@ -361,7 +362,7 @@ class FaultManager:
 
         Inverse-CDF sampling: torch.multinomial checks its input with a host sync.
         """
-        u = torch.rand(self.num_envs, device=self.device, generator=self.generator)
+        u = self.random.rand(self.num_envs)
         cls = torch.searchsorted(self._class_cdf, u, right=True)
         if self._fixed_class is not None:
             cls = torch.full_like(cls, self._fixed_class)
@@ -371,10 +372,8 @@ class FaultManager:
         """Onset step per env: 0, or with onset probability uniform in [min, max] steps."""
         if not self.random_onset:
             return torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        late = torch.rand(self.num_envs, device=self.device, generator=self.generator) < self.onset_probability
-        step = torch.randint(
-            self.onset_min_step, self.onset_max_step + 1, (self.num_envs,), device=self.device, generator=self.generator
-        )
+        late = self.random.rand(self.num_envs) < self.onset_probability
+        step = self.random.randint(self.onset_min_step, self.onset_max_step + 1, (self.num_envs,))
         faulty = self.class_masks[pattern].any(dim=1)
         return torch.where(late & faulty, step, torch.zeros_like(step))
 
@@ -383,7 +382,7 @@ class FaultManager:
         if not self.uses_weak:
             return torch.ones(self.num_envs, device=self.device)
         lo, hi = self.weak_range
-        return lo + (hi - lo) * torch.rand(self.num_envs, device=self.device, generator=self.generator)
+        return lo + (hi - lo) * self.random.rand(self.num_envs)
 
     # ---------------------------------------------------------------- per-episode / per-step
     def reset(self, mask: torch.Tensor, joint_pos: torch.Tensor | None = None) -> None:

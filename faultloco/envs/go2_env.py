@@ -39,6 +39,7 @@ from faultloco.envs.rewards import RewardManager
 from faultloco.envs.saved_state import load_tensor_state, tensor_state
 from faultloco.envs.sim import ActuatorLayout, SimCfg, Simulation
 from faultloco.envs.state import StepState
+from faultloco.envs.step_random import StepRandom
 from faultloco.envs.terminations import time_out
 from faultloco.envs.terminations import TerminationManager
 from faultloco.envs.terrain import Terrain, TerrainCfg
@@ -133,7 +134,8 @@ class FaultLocoEnv(VecEnv):
         self.terrain.to(self.device)
 
     def _build_managers(self, cfg: dict) -> None:
-        n, dev, g = self.num_envs, self.device, self.generator
+        self.random = StepRandom(self.generator, self.device)  # every manager draws through it (step_random.py)
+        n, dev, g = self.num_envs, self.device, self.random
         robot_cfg = dict(cfg.get("robot", {}))
         check_keys(robot_cfg, ROBOT_KEYS, "task config section 'robot'")
         self.kp_nominal = float(robot_cfg.get("kp", 20.0))
@@ -189,12 +191,13 @@ class FaultLocoEnv(VecEnv):
     def _setup_step_compile(self, setting) -> None:
         """env.compile_step: true, false or auto (the default: on when the env step is captured on CUDA).
 
-        torch.compile fuses the torch work before and after the physics into about 190 kernels (CPU count) between
-        its graph breaks (each random draw from the env's generator, each Warp launch), where the eager step launches
-        about 500: in a captured step every kernel is a graph node of a few µs however little it does. Outside a CUDA
-        graph the compiled step would run its guards at every step, so auto leaves it eager there. The first step
-        is the compile; under auto a compile that fails restores the state from before that step, warns and goes
-        on eagerly."""
+        torch.compile fuses the torch work before and after the physics into fewer, larger kernels between its
+        graph breaks (each Warp launch), where the eager step launches about 500: in a captured step every kernel is
+        a graph node of a few µs however little it does. The random draws would break the graph too, so the
+        compiled phases take them ahead (``step_random.py``). Outside a CUDA graph the compiled step would run its
+        guards at every step, so auto leaves it eager there. The first step runs eagerly and records the draws;
+        the second is the compile; under auto a compile that fails restores the state from before that step, warns
+        and goes on eagerly."""
         if setting not in (True, False, "auto"):
             raise ValueError(f"env.compile_step must be true, false or auto, got {setting!r}")
         self.step_compiled = setting is True or (setting == "auto" and self._use_env_graph)
@@ -205,15 +208,26 @@ class FaultLocoEnv(VecEnv):
         self._compiled_post = torch.compile(self._post_physics, dynamic=False) if self.step_compiled else None
 
     def _run_pre_physics(self, actions: torch.Tensor) -> None:
-        (self._compiled_pre if self.step_compiled else self._pre_physics)(actions)
+        self._run_phase("pre", self._pre_physics, self._compiled_pre, actions)
 
     def _run_post_physics(self) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        return (self._compiled_post if self.step_compiled else self._post_physics)()
+        return self._run_phase("post", self._post_physics, self._compiled_post)
+
+    def _run_phase(self, phase: str, eager, compiled, *args):  # noqa: ANN001, ANN202
+        """The phase eagerly, or compiled with its random draws taken ahead (the first time eagerly, recording
+        them: faultloco/envs/step_random.py)."""
+        if not self.step_compiled:
+            return eager(*args)
+        if phase not in self.random.tapes:
+            with self.random.recording(phase):
+                return eager(*args)
+        with self.random.ahead(phase):
+            return compiled(*args)
 
     def _eager_step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """One step outside the env graph (compiled or not); the first compiled one may fall back (compile_step)."""
         saved = None
-        if self._compile_untried:
+        if self._compile_untried and {"pre", "post"} <= self.random.tapes.keys():  # the first step only records
             self._compile_untried = False
             if self._compile_fallback:
                 saved = (self.get_state(), self.get_sim_state())
@@ -572,10 +586,10 @@ class FaultLocoEnv(VecEnv):
                                    time_out=torch.ones_like(mask) if time_out is None else time_out)
         log["Curriculum/terrain_level"] = self.curriculum.mean_level
         origin = self.terrain.tile_origins_t[self.curriculum.levels, self.curriculum.cols]
-        offset = torch.rand(self.num_envs, 2, device=self.device, generator=self.generator) * 2 - 1
+        offset = self.random.rand(self.num_envs, 2) * 2 - 1
         xy = origin[:, :2] + offset * self.spawn_xy_range
         ground = self.terrain.sample_around(xy[:, None], self._spawn_yaw, self._spawn_offset, self._spawn_anchor)[:, 0]
-        yaw = (torch.rand(self.num_envs, device=self.device, generator=self.generator) * 2 - 1) * math.pi
+        yaw = (self.random.rand(self.num_envs) * 2 - 1) * math.pi
         qpos = self._qpos_home.expand(self.num_envs, -1).clone()
         qpos[:, 0:2] = xy
         qpos[:, 2] = ground + self.init_height

@@ -18,6 +18,7 @@ from tensordict import TensorDict
 from faultloco.envs.inplace import masked_assign
 from faultloco.envs.math import terrain_pitch as _terrain_pitch
 from faultloco.envs.state import StepState
+from faultloco.envs.step_random import StepRandom
 
 ObsFn = Callable[..., torch.Tensor]
 OBS_TERMS: dict[str, ObsFn] = {}
@@ -284,7 +285,7 @@ class ObservationManager:
         num_envs: int,
         device: torch.device | str,
         num_experts: int = 4,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | StepRandom | None = None,
         noise_enabled: bool = True,
         seed: int = 0,
     ):
@@ -293,7 +294,8 @@ class ObservationManager:
         self.device = torch.device(device)
         self.num_experts = num_experts
         self.noise_enabled = noise_enabled
-        self.generator = generator if generator is not None else torch.Generator(device=self.device).manual_seed(seed)
+        self.random = StepRandom.wrap(
+            generator if generator is not None else torch.Generator(device=self.device).manual_seed(seed), self.device)
         self.height_scan_enabled, self.height_scan_size, self.height_scan_resolution = self._parse_scan(cfg)
         self.height_scan_dim = len(self.height_scan_points()) if self.height_scan_enabled else 0
         self._params = self._parse_params(cfg.get("params") or {})
@@ -435,7 +437,7 @@ class ObservationManager:
 
     def _noise(self, g: _Group) -> torch.Tensor:
         """Fresh white noise for every component (and history slot) plus the episode bias."""
-        white = torch.randn(self.num_envs, g.noise_std.numel(), generator=self.generator, device=self.device)
+        white = self.random.randn(self.num_envs, g.noise_std.numel())
         return torch.addcmul(self._bias[:, g.bias_cols], white, g.noise_std)
 
     def compute(self, s: StepState) -> TensorDict:
@@ -460,7 +462,7 @@ class ObservationManager:
 
     def _redraw_bias(self, mask: torch.Tensor) -> None:
         """New per-episode bias for the envs in mask."""
-        fresh = torch.randn(self._bias.shape, generator=self.generator, device=self.device) * self._bias_std
+        fresh = self.random.randn(self._bias.shape) * self._bias_std
         masked_assign(self._bias, mask[:, None], fresh)
 
     def reset(self, mask: torch.Tensor) -> None:

@@ -25,6 +25,7 @@ import torch
 
 from faultloco.config import merge_defaults as _merge
 from faultloco.envs.inplace import masked_assign
+from faultloco.envs.step_random import StepRandom
 
 NUM_JOINTS = 12
 NUM_FEET = 4
@@ -100,13 +101,13 @@ class DomainRandomizer:
         cfg: dict | None,
         num_envs: int,
         device: torch.device | str,
-        generator: torch.Generator,
+        generator: torch.Generator | StepRandom,
         nominal: dict | None = None,
     ):
         self.cfg = _merge(_DEFAULTS, cfg, "randomization")
         self.num_envs = num_envs
         self.device = torch.device(device)
-        self.generator = generator
+        self.random = StepRandom.wrap(generator, device)
         self._check_modes()
         self.nominal = self._nominal(nominal or {})
         self.draws = self._identity_draws()
@@ -203,7 +204,7 @@ class DomainRandomizer:
     def _uniform(self, shape: tuple[int, ...], lo_hi) -> torch.Tensor:
         """U(lo, hi) of the given shape."""
         lo, hi = float(lo_hi[0]), float(lo_hi[1])
-        return lo + (hi - lo) * torch.rand(shape, device=self.device, generator=self.generator)
+        return lo + (hi - lo) * self.random.rand(shape)
 
     def _sample_term(self, name: str) -> dict[str, torch.Tensor]:
         """Fresh draws of one term for every env (the caller masks)."""
@@ -215,7 +216,7 @@ class DomainRandomizer:
             return {"body_friction": body, "foot_friction": feet}
         if name == "torque_delay":
             lo, hi = (int(x) for x in p["steps"])
-            return {"torque_delay": torch.randint(lo, hi + 1, (n,), device=self.device, generator=self.generator)}
+            return {"torque_delay": self.random.randint(lo, hi + 1, (n,))}
         return {key: self._uniform(tuple(self.draws[key].shape), p[rng]) for key, rng in UNIFORM_DRAWS[name]}
 
     def _draw_terms(self, mask: torch.Tensor, mode: str) -> None:
@@ -223,7 +224,7 @@ class DomainRandomizer:
         packed = self._packed if mode == "reset" else None
         if packed is not None:
             _, buffer, lo, span = packed
-            u = torch.rand(buffer.shape, device=self.device, generator=self.generator)
+            u = self.random.rand(buffer.shape)
             masked_assign(buffer, mask[:, None], torch.addcmul(lo, u, span))
         for name in EPISODIC_TERMS:
             if not self._on(name) or self.cfg[name]["mode"] != mode or (packed is not None and name in packed[0]):
@@ -238,9 +239,7 @@ class DomainRandomizer:
         mask = mask.to(self.device)
         self._draw_terms(mask, "reset")
         if self._on("action_noise"):
-            bias = float(self.cfg["action_noise"]["bias_std"]) * torch.randn(
-                self.num_envs, NUM_JOINTS, device=self.device, generator=self.generator
-            )
+            bias = float(self.cfg["action_noise"]["bias_std"]) * self.random.randn(self.num_envs, NUM_JOINTS)
             masked_assign(self.action_bias, mask[:, None], bias)
 
     def sample_reset(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -296,7 +295,7 @@ class DomainRandomizer:
         if not self._on("action_noise"):
             return actions
         std = float(self.cfg["action_noise"]["std"])
-        noise = std * torch.randn(actions.shape, device=actions.device, generator=self.generator)
+        noise = std * self.random.randn(actions.shape)
         return actions + noise + self.action_bias
 
     def get_state(self) -> dict[str, torch.Tensor]:
