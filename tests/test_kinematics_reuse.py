@@ -125,8 +125,8 @@ def test_a_bad_setting_is_named_and_the_data_is_tagged_only_inside_reusing():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (run on the GPU machine)")
 def test_on_the_gpu_the_reuse_moves_worlds_no_further_than_gpu_nondeterminism():
     """Captured on CUDA, where the skip is a conditional graph node. MuJoCo-Warp's contact order on the GPU is not
-    bit-deterministic, so two envs of one seed differ from their first step even without the reuse (the thirtieth
-    session's bit-for-bit version of this test failed at step 0 that way). Three envs step the same random actions
+    bit-deterministic, so two envs of one seed differ from their first step even without the reuse (a bit-for-bit
+    version of this test failed at step 0 that way on an H200). Three envs step the same random actions
     through resets, an outside write to every world's joints (step 20) and a constants refresh (step 24): the
     reuse's per-world qpos distance from a plain env must stay within 10x a second plain env's
     (benchmarks/graph_equivalence.py's verdict). Kinematics left stale after the write would move every world."""
