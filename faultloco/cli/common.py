@@ -10,18 +10,16 @@ from __future__ import annotations
 import copy
 import datetime
 import json
-import os
 import platform
 import re
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import yaml
 
-from faultloco.atomic import publish
+from faultloco.atomic import replacing
 from faultloco.config import ConfigError, agent_names, apply_overrides, load_named, parse_yaml, task_names
 
 RUN_FILES = ("run.json", "resolved_task.yaml", "resolved_agent.yaml")
@@ -259,16 +257,8 @@ def load_policy_checkpoint(runner, path: Path, **load_cfg: bool) -> dict:
 # ---------------------------------------------------------------------------------------------- writing
 def atomic_write_text(path: Path, text: str) -> None:
     """Write via a temp file + rename so an interrupted write never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_" + path.name + ".", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with replacing(path) as tmp:
+        Path(tmp).write_text(text)
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -14,10 +14,9 @@ import argparse
 import copy
 import json
 import os
-import tempfile
 from pathlib import Path
 
-from faultloco.atomic import publish
+from faultloco.atomic import replacing
 from faultloco.cli.common import (
     CLIError,
     build_env,
@@ -109,15 +108,8 @@ def write_onnx_metadata(path: Path, meta: dict) -> None:
     del model.metadata_props[:]
     for key, value in meta.items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=json.dumps(value)))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".onnx", dir=path.parent)
-    os.close(fd)
-    try:
+    with replacing(path, suffix=".onnx") as tmp:
         onnx.save(model, tmp)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def export(args: argparse.Namespace) -> int:
@@ -141,23 +133,21 @@ def export(args: argparse.Namespace) -> int:
         raise CLIError(f"agent config rejected: {e}") from None
     load_policy_checkpoint(runner, ckpt_path, critic=False, optimizer=False, env_state=False)
     policy = runner.get_inference_policy("cpu")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_export_", suffix=".onnx", dir=out.parent)
-    os.close(fd)
-    try:
-        runner.export_policy_to_onnx(str(out.parent), os.path.basename(tmp))  # verifies every MoE expert
-        import onnxruntime as ort
+    with replacing(out, suffix=".onnx") as tmp:
+        try:
+            runner.export_policy_to_onnx(str(out.parent), os.path.basename(tmp))  # verifies every MoE expert
+            import onnxruntime as ort
 
-        sess = ort.InferenceSession(tmp, providers=["CPUExecutionProvider"])
-        io = {"inputs": {i.name: [d if isinstance(d, int) else str(d) for d in i.shape] for i in sess.get_inputs()},
-              "outputs": {o.name: [d if isinstance(d, int) else str(d) for d in o.shape] for o in sess.get_outputs()}}
-        meta = deployment_metadata(env, policy, run, ckpt_path, int(ckpt["iter"]), io)
-        write_onnx_metadata(Path(tmp), meta)
-        publish(tmp, out)
-    finally:
-        for leftover in (tmp, tmp + ".data"):
-            if os.path.exists(leftover):
-                os.remove(leftover)
+            sess = ort.InferenceSession(tmp, providers=["CPUExecutionProvider"])
+            io = {"inputs": {i.name: [d if isinstance(d, int) else str(d) for d in i.shape]
+                             for i in sess.get_inputs()},
+                  "outputs": {o.name: [d if isinstance(d, int) else str(d) for d in o.shape]
+                              for o in sess.get_outputs()}}
+            meta = deployment_metadata(env, policy, run, ckpt_path, int(ckpt["iter"]), io)
+            write_onnx_metadata(Path(tmp), meta)
+        finally:
+            if os.path.exists(tmp + ".data"):  # external weights the exporter may write beside the file
+                os.remove(tmp + ".data")
     write_json(out.with_suffix(".json"), meta)
     print(f"[{PROG}] wrote {out} and {out.with_suffix('.json')} ({meta['actor']}, inputs {list(io['inputs'])})")
     return 0

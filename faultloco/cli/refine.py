@@ -21,6 +21,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from faultloco.atomic import new_mode
 from faultloco.cli.common import (
     CLIError,
     build_env,
@@ -169,7 +170,7 @@ def refine(args: argparse.Namespace, argv: list[str] | None) -> int:
                                          "task_overrides": task_ovr, "mask_terms": args.mask_terms,
                                          "rounds": history, "versions": versions()})
         atomic_torch_save(saved, str(tmp / ckpt_path.name))
-        tmp.chmod(0o755)  # mkdtemp's 0700 would hide the run from other users
+        tmp.chmod(new_mode(directory=True))  # mkdtemp's 0700 would hide the run from other users
         os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

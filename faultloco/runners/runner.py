@@ -6,7 +6,6 @@ from __future__ import annotations
 import copy
 import inspect
 import os
-import tempfile
 
 import torch
 
@@ -15,7 +14,7 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import resolve_callable
 from rsl_rl.utils.logger import Logger
 
-from faultloco.atomic import publish
+from faultloco.atomic import replacing
 
 __all__ = ["FaultLocoRunner", "FaultLogger", "check_state_dict_compatible", "fill_algorithm_cfg_from_env",
            "fill_model_cfg_from_env",
@@ -364,19 +363,10 @@ def _set_logger_state(logger, state: dict) -> None:
 
 def atomic_torch_save(obj: dict, path: str) -> None:
     """``torch.save`` to a temp file in the same directory, then ``os.replace``: a crash leaves the old file."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_" + os.path.basename(path) + ".", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with replacing(path) as tmp, open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 class PolicyOnlyCheckpointError(ValueError):
