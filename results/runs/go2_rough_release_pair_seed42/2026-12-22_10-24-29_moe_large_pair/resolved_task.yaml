@@ -399,7 +399,7 @@ sim:
   contact_history: 3
   contact_force_threshold: 1.0
   constants_refresh_interval: 24
-  reuse_kinematics: false
+  reuse_kinematics: true
 terrain:
   kind: heightfield
   num_rows: 10
