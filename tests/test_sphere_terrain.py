@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import mujoco
 import mujoco_warp as mjw
 import pytest
@@ -12,6 +15,8 @@ from mujoco_warp._src import collision_driver
 from env_cfgs import MUJOCO_CONTACTS, SMALL_ROUGH
 from faultloco.envs import make_env
 from faultloco.envs.sphere_terrain import SphereTerrainContacts
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # graph_equivalence
 
 # The GPU machine's kit ships Warp without its LLVM CPU backend, so there only the CUDA test can run.
 on_warp_cpu = pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (LLVM) is not loaded")
@@ -145,7 +150,12 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     """On CUDA: the lockstep comparison of the first test, and the env step with the closed-form contacts replayed
     from its CUDA graphs against the fully eager step. Standing robots, no randomization and no faults, so that no
     episode ends: a reset's random draws inside a captured graph come from another Philox offset than the eager
-    step's (the first GPU run, with random faults, had 11 of 64 robots reset within 30 steps and diverge)."""
+    step's (the first GPU run, with random faults, had 11 of 64 robots reset within 30 steps and diverge). A second
+    eager env is the control: the GPU solver is not bit-deterministic, so a fixed tolerance on the captured env's
+    qpos failed on an H100 (8.4 mm after 30 steps); the captured env must stay within 10x the control's spread
+    (benchmarks/graph_equivalence.py's verdict)."""
+    from graph_equivalence import summarize, verdict, world_distance
+
     env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH, **MUJOCO_CONTACTS)
     kernel, scratch = closed_form(env)
     gen = torch.Generator(device="cuda").manual_seed(0)
@@ -158,21 +168,25 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
         assert all(ours[k][0] == pytest.approx(ref[k][0], abs=1e-4) for k in ref)
     quiet = {**SMALL_ROUGH, "sim.terrain_contacts": "spheres", "randomization.enabled": False,
              "faults.set": [{"pattern": "no_fail", "weight": 1.0}]}
-    eager = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": False, "sim.use_cuda_graph": False})
+    eager_cfg = {**quiet, "env.cuda_graph": False, "sim.use_cuda_graph": False}
     # compile_step off: inductor's cold compile of the step (about a minute) is tests/test_step_compile.py's subject
-    graph = make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True, "env.compile_step": False})
+    envs = {"eager": make_env("go2_rough", 64, "cuda", **eager_cfg),
+            "control": make_env("go2_rough", 64, "cuda", **eager_cfg),
+            "graph": make_env("go2_rough", 64, "cuda", **quiet, **{"env.cuda_graph": True, "env.compile_step": False})}
     zero = torch.zeros(64, 12, device="cuda")
+    steps = {"control": [], "graph": []}
     for _ in range(30):
-        done_eager, done_graph = eager.step(zero)[2], graph.step(zero)[2]
-        assert not done_eager.any() and not done_graph.any()
-    assert graph._graph is not None
-    torch.testing.assert_close(graph.sim.qpos, eager.sim.qpos, rtol=0, atol=1e-3)
+        for name, env in envs.items():
+            assert not env.step(zero)[2].any(), f"a {name} robot fell"
+        for name in steps:
+            steps[name].append(summarize(world_distance(envs["eager"], envs[name])))
+    assert envs["graph"]._graph is not None
+    assert verdict(steps["graph"], steps["control"], floor=1e-4), steps
 
 
 def test_new_rough_runs_default_to_the_closed_form_and_older_runs_keep_mujocos():
     """go2_rough (and what inherits it) collides with the closed form; the plane task keeps MuJoCo's collision; a
     run resolved before the setting existed (its resolved_task.yaml has no key) resumes and evaluates as it trained."""
-    from pathlib import Path
 
     from faultloco.cli.common import load_run
     from faultloco.config import load_named

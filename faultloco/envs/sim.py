@@ -399,7 +399,10 @@ class Simulation:
             self._kinematics_valid.zero_()
 
     def _capture(self, fn):
-        fn()  # warm-up: compiles and loads every kernel outside the capture
+        """Run ``fn`` once, then record it into a Warp graph without running it again. The run is the calling
+        step's work (and compiles and loads every kernel outside the capture), so the caller must not also launch
+        the new graph: replaying it after this run doubled the first physics step of every process."""
+        fn()
         gc_was_enabled = gc.isenabled()
         gc.disable()  # a GC finalizer during capture corrupts the graph (mjlab #821)
         try:
@@ -416,10 +419,10 @@ class Simulation:
             self._launch_step()
             return
         with wp.ScopedDevice(self.wp_device):
-            if self.use_graph:
-                if self._step_graph is None:
-                    self._step_graph = self._capture_step()
+            if self._step_graph is not None:
                 wp.capture_launch(self._step_graph)
+            elif self.use_graph:
+                self._step_graph = self._capture_step()  # stepped once, then recorded
             else:
                 self._launch_step()
 
@@ -441,10 +444,10 @@ class Simulation:
     def bare_physics_step(self) -> None:
         """Only ``decimation`` x ``mjw.step`` (captured on GPU): the physics ceiling benchmarks compare against."""
         with wp.ScopedDevice(self.wp_device):
-            if self.use_graph:
-                if self._bare_graph is None:
-                    self._bare_graph = self._capture(self._launch_bare)
+            if self._bare_graph is not None:
                 wp.capture_launch(self._bare_graph)
+            elif self.use_graph:
+                self._bare_graph = self._capture(self._launch_bare)
             else:
                 self._launch_bare()
 
@@ -461,10 +464,10 @@ class Simulation:
             launch()
             return
         with wp.ScopedDevice(self.wp_device):
-            if self.use_graph:
-                if state_only not in self._refresh_graphs:
-                    self._refresh_graphs[state_only] = self._capture(launch)
+            if state_only in self._refresh_graphs:
                 wp.capture_launch(self._refresh_graphs[state_only])
+            elif self.use_graph:
+                self._refresh_graphs[state_only] = self._capture(launch)
             else:
                 launch()
 
