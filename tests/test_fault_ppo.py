@@ -21,7 +21,8 @@ except ImportError:
     from toy_env import ToyFaultEnv, small_train_cfg
 
 
-def build_and_update(cfg: dict, num_steps: int = 8, seed: int = 0, do_update: bool = True):  # noqa: ANN201
+def build_and_update(cfg: dict, num_steps: int = 8, seed: int = 0, do_update: bool = True,  # noqa: ANN201
+                     prepare=None):  # noqa: ANN001
     cfg = copy.deepcopy(cfg)
     cfg["multi_gpu"] = None
     cfg["num_steps_per_env"] = num_steps
@@ -29,6 +30,8 @@ def build_and_update(cfg: dict, num_steps: int = 8, seed: int = 0, do_update: bo
     obs = env.get_observations()
     torch.manual_seed(seed)
     alg = resolve_callable(cfg["algorithm"]["class_name"]).construct_algorithm(obs, env, cfg, "cpu")
+    if prepare is not None:  # before the rollout, e.g. on the storage
+        prepare(alg)
     alg.train_mode()
     torch.manual_seed(seed + 1)
     with torch.inference_mode():
@@ -317,6 +320,87 @@ def test_captured_gathers_draw_rsl_rls_mini_batches() -> None:
     for a, b in zip(got, expected):
         _same_batch(a, b)
     assert not torch.equal(got[0].actions, got[1].actions)  # the slices differ
+
+
+def _padded_alg(actor: str):  # noqa: ANN202
+    """A rollout into storage whose observation rows were padded to 16 bytes before it (every width here)."""
+    from faultloco.runners.ppo import pad_observation_rows
+
+    padded: list[str] = []
+    alg, _ = build_and_update(small_train_cfg(actor), do_update=False,
+                              prepare=lambda a: padded.extend(pad_observation_rows(a.storage.observations, 0)))
+    return alg, padded
+
+
+@pytest.mark.parametrize("actor", ["moe", "mlp"])
+def test_padded_observation_rows_gather_whole_rows_and_change_nothing(actor: str) -> None:
+    """capture_gathers pads the rollout's observation rows to 16 bytes so that torch's CUDA gather takes its
+    vectorized kernel. The storage keeps its shapes and values, the gathered mini-batches read the padded rows
+    whole (their row stride is the padded width) and equal the unpadded ones, and so do the losses."""
+    from faultloco.runners.ppo import ROW_ALIGN_BYTES, _gather_batch
+
+    alg, padded = _padded_alg(actor)
+    plain, _ = build_and_update(small_train_cfg(actor), do_update=False)
+    assert padded, "the toy env's widths are not all multiples of 4 floats"
+    obs = alg.storage.observations
+    for key in obs.keys(include_nested=True, leaves_only=True):
+        assert obs[key].shape == plain.storage.observations[key].shape, key
+        assert torch.equal(obs[key], plain.storage.observations[key]), key
+        if key in padded:
+            assert obs[key].stride(-2) * obs[key].element_size() % ROW_ALIGN_BYTES == 0, key
+    alg.num_learning_epochs, alg.num_mini_batches = 2, 4
+    plain.num_learning_epochs, plain.num_mini_batches = 2, 4
+    torch.manual_seed(7)
+    expected = list(plain.storage.mini_batch_generator(plain.num_mini_batches, plain.num_learning_epochs))
+    torch.manual_seed(7)
+    got = [_gather_batch(alg.rollout_sources(), idx) for idx in alg.mini_batch_indices()]
+    for a, b in zip(got, expected):
+        _same_batch(a, b)
+        for key in padded:  # gathered as whole padded rows, not through a plain src[idx]
+            assert a.observations[key].stride(0) == obs[key].stride(-2) > obs[key].shape[-1], key
+    torch.manual_seed(3)
+    loss_padded = alg._mini_batch_step(got[0])
+    torch.manual_seed(3)
+    loss_plain = plain._mini_batch_step(expected[0])
+    assert loss_padded.keys() == loss_plain.keys()
+    for name in loss_plain:
+        torch.testing.assert_close(loss_padded[name], loss_plain[name], rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_an_update_of_padded_storage_matches_the_plain_one() -> None:
+    """The whole update (rsl-rl's generator, the normalizers, the aux metrics) reads the padded views as it reads
+    plain buffers."""
+    alg, _ = _padded_alg("moe")
+    plain, _ = build_and_update(small_train_cfg("moe"), do_update=False)
+    torch.manual_seed(2)
+    got = alg.update()
+    torch.manual_seed(2)
+    expected = plain.update()
+    assert got.keys() == expected.keys()
+    for name, value in expected.items():
+        assert got[name] == pytest.approx(value, rel=1e-4, abs=1e-6), name
+
+
+def test_padded_rows_without_the_captured_gathers_are_refused() -> None:
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"]["pad_gather_rows"] = True  # cuda_graph_update is off on CPU, so no captured gathers
+    with pytest.raises(ValueError, match=r"pad_gather_rows needs the captured gathers"):
+        build_and_update(cfg, do_update=False)
+
+
+def test_gather_rows_falls_back_where_the_rows_are_not_wider() -> None:
+    from faultloco.runners.ppo import _gather_rows
+
+    x = torch.arange(30.0).reshape(10, 3)
+    idx = torch.tensor([9, 0, 4])
+    assert torch.equal(_gather_rows(x, idx), x[idx])
+    wide = torch.arange(40.0).reshape(10, 4)
+    view = wide[:, :3]
+    assert torch.equal(_gather_rows(view, idx), wide[idx][:, :3])
+    assert _gather_rows(view, idx).stride(0) == 4
+    tail = wide[:, 1:]  # a view whose last row would run past the storage if read 4 wide: plain gather
+    assert torch.equal(_gather_rows(tail, idx), wide[idx][:, 1:])
+    assert _gather_rows(tail, idx).stride(0) == 3
 
 
 def test_captured_sources_follow_a_replaced_buffer() -> None:

@@ -1,5 +1,6 @@
 """The captured PPO update on a GPU: the same losses and parameters as the eager update, with and without the
-mini-batch gathers in the graph (``algorithm.capture_gathers``). Skipped without CUDA (CI has none); run it on the
+mini-batch gathers in the graph (``algorithm.capture_gathers``), and with them reading padded rows
+(``algorithm.pad_gather_rows``; the widths below are not multiples of 4 floats, as the env's 385 and 455). Skipped without CUDA (CI has none); run it on the
 GPU machine: ``python -m pytest -q tests/test_gpu_capture.py`` (docs/benchmarks.md, "Next GPU session")."""
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ UPDATES = 3
 def _train(agent: str, **algorithm) -> tuple[list[dict[str, float]], dict[str, torch.Tensor]]:
     cfg = copy.deepcopy(load_agent_cfg(agent))
     cfg["algorithm"].update(algorithm)
-    alg, _ = filled_ppo(cfg, policy_dim=48, estimator_dim=40, critic_dim=56, num_envs=256, num_steps=8,
+    alg, _ = filled_ppo(cfg, policy_dim=97, estimator_dim=40, critic_dim=113, num_envs=256, num_steps=8,
                         device="cuda", seed=3)
     losses = []
     for k in range(UPDATES):
@@ -35,10 +36,11 @@ def _train(agent: str, **algorithm) -> tuple[list[dict[str, float]], dict[str, t
 
 
 @pytest.mark.parametrize("agent", ["moe_large", "mlp_large"])
-@pytest.mark.parametrize("capture_gathers", [False, True])
-def test_captured_update_matches_eager(agent: str, capture_gathers: bool) -> None:
+@pytest.mark.parametrize(("capture_gathers", "pad_gather_rows"), [(False, False), (True, False), (True, True)])
+def test_captured_update_matches_eager(agent: str, capture_gathers: bool, pad_gather_rows: bool) -> None:
     eager_losses, eager_params = _train(agent)
-    losses, params = _train(agent, cuda_graph_update=True, capture_gathers=capture_gathers)
+    losses, params = _train(agent, cuda_graph_update=True, capture_gathers=capture_gathers,
+                            pad_gather_rows=pad_gather_rows)
     for k, (a, b) in enumerate(zip(losses, eager_losses)):
         for name in ("value", "surrogate", "entropy", "vel_est", "fault_cls"):  # the MLP has no aux losses
             if name not in b:

@@ -172,7 +172,7 @@ class RunInfo:
         return without_captured_update(self.agent_cfg)
 
 
-CAPTURED_UPDATE_KEYS = ("cuda_graph_update", "capture_gathers")  # CUDA-only switches of the PPO update
+CAPTURED_UPDATE_KEYS = ("cuda_graph_update", "capture_gathers", "pad_gather_rows")  # CUDA-only switches of the PPO update
 
 
 def without_captured_update(agent_cfg: dict) -> dict:

@@ -31,6 +31,7 @@ Pinned to rsl-rl-lib 5.5.x (the normalizer update location differs on 5.4.x; rsl
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Iterator
 
 import torch
@@ -67,6 +68,7 @@ class FaultPPO(PPO):
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
         capture_gathers: bool | None = None,
+        pad_gather_rows: bool = False,
         matmul_precision: str | None = None,
         matmul_bias_grad: bool = False,
         aux_batch_fraction: float = 1.0,
@@ -89,6 +91,11 @@ class FaultPPO(PPO):
             per mini-batch. The mini-batches are the ones rsl-rl's ``mini_batch_generator`` draws (the same
             permutation and slices). ``None`` (default): on exactly when ``cuda_graph_update`` is; measured
             7 ms off the captured MoE Large's and MLP Large's updates on an H100 (docs/benchmarks.md).
+        pad_gather_rows: with ``capture_gathers``, pad the rollout's observation rows to a multiple of 16 bytes
+            (the policy's 385 floats to 388, the critic's 455 to 456), so that torch's CUDA gather takes its
+            vectorized row kernel instead of its generic one (:func:`pad_observation_rows`). The same values
+            and shapes; predicted a few ms off a captured update, not yet measured (docs/benchmarks.md), so off
+            by default.
         matmul_precision: torch's float32 matmul precision, set for the whole process
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
@@ -138,6 +145,9 @@ class FaultPPO(PPO):
         if self.capture_gathers and not self.cuda_graph_update:
             raise ValueError("algorithm.capture_gathers needs algorithm.cuda_graph_update=true (it captures the "
                              "mini-batch gathers into the update's CUDA graph)")
+        if pad_gather_rows and not self.capture_gathers:
+            raise ValueError("algorithm.pad_gather_rows needs the captured gathers (algorithm.capture_gathers, on "
+                             "with algorithm.cuda_graph_update=true): only they read the padded rows whole")
         self._rebuild_optimizer(capturable=self.cuda_graph_update)
         self._graph, self._graph_warmup = None, 3
         self._captured_addresses: dict[str, int] = {}  # where the captured step's tensors lived at capture
@@ -165,6 +175,8 @@ class FaultPPO(PPO):
         t, n = obs_buf.batch_size[:2]
         for key, (shape, dtype) in self.record_spec.items():
             obs_buf[key] = torch.zeros(t, n, *shape, dtype=dtype, device=obs_buf.device)
+        # the captured gathers then read whole aligned rows: torch's vectorized row gather instead of its generic one
+        self.padded_observations = pad_observation_rows(obs_buf) if pad_gather_rows else []
 
     @staticmethod
     def _gradient_clip_groups(actor: nn.Module) -> list[list[nn.Parameter]]:
@@ -718,10 +730,47 @@ def _copy_batch(dst: RolloutStorage.Batch, src: RolloutStorage.Batch) -> None:
         d.copy_(s)
 
 
+ROW_ALIGN_BYTES = 16  # ATen's vectorized row gather (vectorized_gather_kernel<16>) needs rows of a multiple of this
+
+
+def pad_observation_rows(obs_buf: TensorDict, min_row_bytes: int = 256) -> list[str]:
+    """Give each rollout observation buffer ``[T, N, D]`` whose rows are not a multiple of 16 bytes a padded row
+    stride, as a view of its own width: the same shapes and values, so rsl-rl's storage writes into it as before.
+
+    torch's CUDA ``index`` takes its vectorized row gather only for rows of a multiple of 16 bytes; the policy's
+    385 and the critic's 455 floats (1,540 and 1,820 bytes) took its generic index kernel instead (140 calls,
+    9.4 ms of a ``moe_large_fast`` update on an H100, twenty-second session). :func:`_gather_rows` reads the
+    padded rows whole. Rows under ``min_row_bytes`` are left alone (their gathers are tiny). Returns the keys
+    padded."""
+    padded = []
+    for key in list(obs_buf.keys(include_nested=True, leaves_only=True)):
+        buf = obs_buf[key]
+        row_bytes = buf.shape[-1] * buf.element_size() if buf.dim() == 3 else 0
+        if row_bytes < min_row_bytes or row_bytes % ROW_ALIGN_BYTES == 0:
+            continue
+        per_row = ROW_ALIGN_BYTES // math.gcd(ROW_ALIGN_BYTES, buf.element_size())  # elements per 16 bytes
+        width = -(-buf.shape[-1] // per_row) * per_row
+        wide = buf.new_zeros(*buf.shape[:-1], width)
+        wide[..., : buf.shape[-1]] = buf
+        obs_buf[key] = wide[..., : buf.shape[-1]]
+        padded.append(key if isinstance(key, str) else ".".join(key))
+    return padded
+
+
+def _gather_rows(src: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``src[idx]`` for a ``[rows, D]`` tensor; where ``src`` is a view of wider rows (:func:`pad_observation_rows`),
+    it gathers the whole rows and returns the view of their first ``D`` columns."""
+    if src.dim() == 2 and src.stride(1) == 1 and src.stride(0) > src.shape[1]:
+        rows, stride = src.shape[0], src.stride(0)
+        if src.storage_offset() + rows * stride <= src.untyped_storage().nbytes() // src.element_size():
+            return src.as_strided((rows, stride), (stride, 1))[idx][:, : src.shape[1]]
+    return src[idx]
+
+
 def _gather_batch(sources: RolloutStorage.Batch, idx: torch.Tensor) -> RolloutStorage.Batch:
     """The rows ``idx`` of every tensor of ``sources``, as rsl-rl's ``mini_batch_generator`` yields them."""
     return RolloutStorage.Batch(
-        observations=sources.observations[idx],
+        observations=sources.observations.apply(lambda x: _gather_rows(x, idx), batch_size=[idx.shape[0]]),
         **{k: getattr(sources, k)[idx] for k in _BATCH_TENSORS},
         old_distribution_params=tuple(p[idx] for p in sources.old_distribution_params),
     )
