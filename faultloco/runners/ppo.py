@@ -748,8 +748,8 @@ def pad_observation_rows(obs_buf: TensorDict, min_row_bytes: int = 256) -> list[
         row_bytes = buf.shape[-1] * buf.element_size() if buf.dim() == 3 else 0
         if row_bytes < min_row_bytes or row_bytes % ROW_ALIGN_BYTES == 0:
             continue
-        per_row = ROW_ALIGN_BYTES // math.gcd(ROW_ALIGN_BYTES, buf.element_size())  # elements per 16 bytes
-        width = -(-buf.shape[-1] // per_row) * per_row
+        quantum = ROW_ALIGN_BYTES // math.gcd(ROW_ALIGN_BYTES, buf.element_size())  # elements per 16 bytes
+        width = -(-buf.shape[-1] // quantum) * quantum
         wide = buf.new_zeros(*buf.shape[:-1], width)
         wide[..., : buf.shape[-1]] = buf
         obs_buf[key] = wide[..., : buf.shape[-1]]
