@@ -151,9 +151,10 @@ def test_on_the_gpu_the_kernel_matches_mujoco_and_captures():
     from its CUDA graphs against the fully eager step. Standing robots, no randomization and no faults, so that no
     episode ends: a reset's random draws inside a captured graph come from another Philox offset than the eager
     step's (the first GPU run, with random faults, had 11 of 64 robots reset within 30 steps and diverge). A second
-    eager env is the control: the GPU solver is not bit-deterministic, so a fixed tolerance on the captured env's
-    qpos failed on an H100 (8.4 mm after 30 steps); the captured env must stay within 10x the control's spread
-    (benchmarks/graph_equivalence.py's verdict)."""
+    eager env is the control, as the GPU solver need not be bit-deterministic: the captured env must stay within
+    10x the control's spread (benchmarks/graph_equivalence.py's verdict). On an H100 this found the captured env
+    6.4 mm off in every world after its first step, against 1e-7 for the control: the call that captured the
+    physics graph also launched it, so the first step ran twice (fixed; tests/test_sim_graphs.py)."""
     from graph_equivalence import summarize, verdict, world_distance
 
     env = make_env("go2_rough", 64, "cuda", **SMALL_ROUGH, **MUJOCO_CONTACTS)
