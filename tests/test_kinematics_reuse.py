@@ -195,6 +195,6 @@ def test_a_failed_capture_of_the_reusing_step_names_the_setting(env_pair, monkey
 
     monkeypatch.setattr(sim, "_capture", no_conditional_nodes)
     monkeypatch.setattr(sim, "use_graph", True)  # as on CUDA, where the physics step is captured
-    monkeypatch.setattr(sim, "_step_graph", None)
+    monkeypatch.setattr(sim, "_graphs", {})
     with pytest.raises(RuntimeError, match=r"retry with task\.sim\.reuse_kinematics=false"):
         sim.step()

@@ -42,8 +42,7 @@ class _Recorder:
         monkeypatch.setattr(sim, "use_graph", True)  # as on CUDA with the mempool
         for name in ("_launch_step", "_launch_bare", "_launch_refresh", "_launch_state_refresh"):
             monkeypatch.setattr(sim, name, self._work(name))
-        for name, empty in (("_step_graph", None), ("_bare_graph", None), ("_refresh_graphs", {})):
-            monkeypatch.setattr(sim, name, empty)
+        monkeypatch.setattr(sim, "_graphs", {})
 
     def _work(self, name: str):
         def work():

@@ -209,9 +209,7 @@ class Simulation:
             # uncaptured on CUDA the skip's condition would be read back to the host at every step: no reuse there
             self._make_kinematics_reuse(cfg.reuse_kinematics and (self.use_graph or not self.wp_device.is_cuda))
         self._make_views()
-        self._step_graph = None
-        self._refresh_graphs: dict[bool, object] = {}  # by state_only
-        self._bare_graph = None
+        self._graphs: dict[object, object] = {}  # the captured Warp graphs: "step", "bare", ("refresh", state_only)
         self.external_capture = False  # True while an outer CUDA graph (the env's) records our launches
 
     # ------------------------------------------------------------------ setup
@@ -413,22 +411,27 @@ class Simulation:
                 gc.enable()
         return capture.graph
 
-    def step(self) -> None:
-        """Advance every world by one policy step (``decimation`` physics steps)."""
+    def _run_graphed(self, key: object, launch, capture=None) -> None:  # noqa: ANN001
+        """``launch``'s work once: replayed from its Warp graph, or, the first time on CUDA, run and recorded
+        (``capture``, default :meth:`_capture`); uncaptured without ``use_graph`` and inside the env's own capture."""
         if self.external_capture:
-            self._launch_step()
+            launch()
             return
         with wp.ScopedDevice(self.wp_device):
-            if self._step_graph is not None:
-                wp.capture_launch(self._step_graph)
+            if key in self._graphs:
+                wp.capture_launch(self._graphs[key])
             elif self.use_graph:
-                self._step_graph = self._capture_step()  # stepped once, then recorded
+                self._graphs[key] = (capture or self._capture)(launch)
             else:
-                self._launch_step()
+                launch()
 
-    def _capture_step(self):  # noqa: ANN202
+    def step(self) -> None:
+        """Advance every world by one policy step (``decimation`` physics steps)."""
+        self._run_graphed("step", self._launch_step, self._capture_step)
+
+    def _capture_step(self, launch):  # noqa: ANN001, ANN202
         try:
-            return self._capture(self._launch_step)
+            return self._capture(launch)
         except Exception as err:
             if not self._reuse_kinematics:
                 raise
@@ -443,13 +446,7 @@ class Simulation:
 
     def bare_physics_step(self) -> None:
         """Only ``decimation`` x ``mjw.step`` (captured on GPU): the physics ceiling benchmarks compare against."""
-        with wp.ScopedDevice(self.wp_device):
-            if self._bare_graph is not None:
-                wp.capture_launch(self._bare_graph)
-            elif self.use_graph:
-                self._bare_graph = self._capture(self._launch_bare)
-            else:
-                self._launch_bare()
+        self._run_graphed("bare", self._launch_bare)
 
     def synchronize(self) -> None:
         wp.synchronize_device(self.wp_device)
@@ -459,17 +456,7 @@ class Simulation:
         """Recompute kinematics so that xpos/site_xpos/cvel match qpos/qvel (after a step and after resets).
         ``state_only``: only what the env's state reads, without the geom poses and composite inertias
         (:mod:`faultloco.envs.state_kinematics`): for a pass that a full refresh follows before the next step."""
-        launch = self._launch_state_refresh if state_only else self._launch_refresh
-        if self.external_capture:
-            launch()
-            return
-        with wp.ScopedDevice(self.wp_device):
-            if state_only in self._refresh_graphs:
-                wp.capture_launch(self._refresh_graphs[state_only])
-            elif self.use_graph:
-                self._refresh_graphs[state_only] = self._capture(launch)
-            else:
-                launch()
+        self._run_graphed(("refresh", state_only), self._launch_state_refresh if state_only else self._launch_refresh)
 
     def _launch_state_refresh(self) -> None:
         state_kinematics(self.model, self.data)

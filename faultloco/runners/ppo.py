@@ -175,8 +175,8 @@ class FaultPPO(PPO):
         t, n = obs_buf.batch_size[:2]
         for key, (shape, dtype) in self.record_spec.items():
             obs_buf[key] = torch.zeros(t, n, *shape, dtype=dtype, device=obs_buf.device)
-        # the captured gathers then read whole aligned rows: torch's vectorized row gather instead of its generic one
-        self.padded_observations = pad_observation_rows(obs_buf) if pad_gather_rows else []
+        if pad_gather_rows:  # the captured gathers then read whole aligned rows: torch's vectorized row gather
+            pad_observation_rows(obs_buf)
 
     @staticmethod
     def _gradient_clip_groups(actor: nn.Module) -> list[list[nn.Parameter]]:
