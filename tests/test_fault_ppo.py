@@ -388,6 +388,27 @@ def test_padded_rows_without_the_captured_gathers_are_refused() -> None:
         build_and_update(cfg, do_update=False)
 
 
+@pytest.mark.parametrize(("cuda_graph_update", "capture_gathers", "padded"),
+                         [(False, None, False), (True, None, True), (True, False, False)])
+def test_padded_rows_follow_the_captured_gathers_by_default(monkeypatch: pytest.MonkeyPatch, cuda_graph_update: bool,
+                                                            capture_gathers: bool | None, padded: bool) -> None:
+    """``pad_gather_rows: null`` (the shipped configs) pads exactly when the captured gathers run. The CUDA check
+    is skipped here so that the captured update's constructor runs on CPU; nothing is captured before an update."""
+    from faultloco.runners.ppo import ROW_ALIGN_BYTES, FaultPPO
+
+    monkeypatch.setattr(FaultPPO, "_check_capturable", lambda self: None)
+    cfg = small_train_cfg("moe")
+    cfg["algorithm"].update(cuda_graph_update=cuda_graph_update, capture_gathers=capture_gathers,
+                            pad_gather_rows=None)
+    alg, _ = build_and_update(cfg, num_steps=2, do_update=False)
+    assert alg.pad_gather_rows is padded
+    rows = {k: v for k, v in alg.storage.observations.items(include_nested=True, leaves_only=True)
+            if v.shape[-1] * v.element_size() >= 256 and v.shape[-1] * v.element_size() % ROW_ALIGN_BYTES}
+    assert rows, "the toy env has no unaligned wide rows"
+    for key, v in rows.items():
+        assert (v.stride(-2) != v.shape[-1]) is padded, key
+
+
 def test_gather_rows_falls_back_where_the_rows_are_not_wider() -> None:
     from faultloco.runners.ppo import _gather_rows
 

@@ -245,6 +245,20 @@ def test_fault_logger_waits_for_the_gpu_once_per_rollout(monkeypatch) -> None:  
     assert counts == [0, 0, 0, 1, 1, 1, 1, 2] and syncs == ["cuda:0", "cuda:0"]
 
 
+def test_a_cuda_run_logs_its_device_memory(monkeypatch) -> None:  # noqa: ANN001
+    """On CUDA each iteration's metrics carry torch's peak and the device's whole use (Warp's arrays included), in
+    GB; a CPU run logs neither."""
+    from faultloco.runners.runner import gpu_memory_metrics
+
+    assert gpu_memory_metrics("cpu") == {}
+    asked = []
+    monkeypatch.setattr(torch.cuda, "mem_get_info", lambda d: asked.append(("info", d)) or (30e9, 80e9))
+    monkeypatch.setattr(torch.cuda, "max_memory_allocated", lambda d: asked.append(("peak", d)) or 2.5e9)
+    got = gpu_memory_metrics("cuda:1")
+    assert got == pytest.approx({"Perf/gpu_memory_peak_gb": 2.5, "Perf/gpu_memory_used_gb": 50.0})
+    assert {d for _, d in asked} == {torch.device("cuda:1")}
+
+
 def test_env_state_loads_as_rsl_rl_keys_do(tmp_path) -> None:  # noqa: ANN001
     """Without a load_cfg everything is restored, the env state too; a load_cfg (rsl-rl's play pattern) restores only
     what it names, so evaluating a checkpoint does not overwrite the evaluation env's faults and generator."""

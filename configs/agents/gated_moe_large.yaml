@@ -34,7 +34,7 @@ algorithm:
   pcgrad_networks: [actor, critic]  # the networks PCGrad projects (docs/usage.md)
   cuda_graph_update: false  # capture the PPO mini-batch step in a CUDA graph (CUDA only; docs/benchmarks.md)
   capture_gathers: null     # the mini-batch gathers inside the update's graph too; null: whenever cuda_graph_update is on (docs/benchmarks.md)
-  pad_gather_rows: false    # pad the rollout's observation rows to 16 bytes for torch's vectorized gather (with the captured gathers; predicted, not yet measured: docs/benchmarks.md)
+  pad_gather_rows: null     # pad the rollout's observation rows to 16 bytes for torch's vectorized gather; null: whenever the captured gathers are on (3 ms off the fast update on an H100: docs/benchmarks.md)
   use_mixed_precision: false  # rsl-rl's bf16 autocast of the update's forward passes (docs/benchmarks.md)
   matmul_precision: high   # TF32 tensor cores for float32 matmuls on CUDA (docs/benchmarks.md)
   matmul_bias_grad: false  # bias gradients as one matmul instead of a column sum (the same sum, faster on a GPU; docs/benchmarks.md)

@@ -68,7 +68,7 @@ class FaultPPO(PPO):
         log_aux_metrics: bool = True,
         cuda_graph_update: bool = False,
         capture_gathers: bool | None = None,
-        pad_gather_rows: bool = False,
+        pad_gather_rows: bool | None = None,
         matmul_precision: str | None = None,
         matmul_bias_grad: bool = False,
         aux_batch_fraction: float = 1.0,
@@ -94,8 +94,8 @@ class FaultPPO(PPO):
         pad_gather_rows: with ``capture_gathers``, pad the rollout's observation rows to a multiple of 16 bytes
             (the policy's 385 floats to 388, the critic's 455 to 456), so that torch's CUDA gather takes its
             vectorized row kernel instead of its generic one (:func:`pad_observation_rows`). The same values
-            and shapes; predicted a few ms off a captured update, not yet measured (docs/benchmarks.md), so off
-            by default.
+            and shapes. ``None`` (default): on exactly when the captured gathers are; measured 3 ms off the
+            captured ``moe_large_fast`` update and 2 ms off ``mlp_large``'s on an H100 (docs/benchmarks.md).
         matmul_precision: torch's float32 matmul precision, set for the whole process
             (``torch.set_float32_matmul_precision``): ``highest`` is full float32; ``high`` lets CUDA use TF32
             tensor cores, about 8x the float32 matmul rate on an H100, with a 10-bit mantissa. None leaves the
@@ -145,7 +145,8 @@ class FaultPPO(PPO):
         if self.capture_gathers and not self.cuda_graph_update:
             raise ValueError("algorithm.capture_gathers needs algorithm.cuda_graph_update=true (it captures the "
                              "mini-batch gathers into the update's CUDA graph)")
-        if pad_gather_rows and not self.capture_gathers:
+        self.pad_gather_rows = self.capture_gathers if pad_gather_rows is None else bool(pad_gather_rows)
+        if self.pad_gather_rows and not self.capture_gathers:
             raise ValueError("algorithm.pad_gather_rows needs the captured gathers (algorithm.capture_gathers, on "
                              "with algorithm.cuda_graph_update=true): only they read the padded rows whole")
         self._rebuild_optimizer(capturable=self.cuda_graph_update)
@@ -175,7 +176,7 @@ class FaultPPO(PPO):
         t, n = obs_buf.batch_size[:2]
         for key, (shape, dtype) in self.record_spec.items():
             obs_buf[key] = torch.zeros(t, n, *shape, dtype=dtype, device=obs_buf.device)
-        if pad_gather_rows:  # the captured gathers then read whole aligned rows: torch's vectorized row gather
+        if self.pad_gather_rows:  # the captured gathers then read whole aligned rows: torch's vectorized row gather
             pad_observation_rows(obs_buf)
 
     @staticmethod

@@ -159,6 +159,7 @@ class FaultLogger(Logger):
         action_std = active_action_std(action_std)
         losses = {k: v for k, v in loss_dict.items() if "/" not in k}
         metrics = {k: v for k, v in loss_dict.items() if "/" in k}
+        metrics.update(gpu_memory_metrics(self.device))
         super().log(it, start_it, total_it, collect_time, learn_time, losses, learning_rate, action_std, rnd_weight,
                     print_minimal, width, pad)  # fmt: skip
         self.last_metrics = metrics
@@ -167,6 +168,19 @@ class FaultLogger(Logger):
                 self.writer.add_scalar(key, value, it)
             if not print_minimal:
                 print("\n".join(f"{key + ':':>{pad}} {value:.4f}" for key, value in metrics.items()))
+
+
+def gpu_memory_metrics(device: str | torch.device) -> dict[str, float]:
+    """The device memory a CUDA run holds, in GB, for issue 6's reports: ``Perf/gpu_memory_peak_gb`` is torch's
+    peak allocation since the process started (rollout storage, networks, the captured update's pool);
+    ``Perf/gpu_memory_used_gb`` is the whole device's use, which also holds Warp's arrays and graphs and the CUDA
+    contexts, so it is what another process on the card would find taken. Empty off CUDA."""
+    device = torch.device(device)
+    if device.type != "cuda":
+        return {}
+    free, total = torch.cuda.mem_get_info(device)
+    return {"Perf/gpu_memory_peak_gb": torch.cuda.max_memory_allocated(device) / 1e9,
+            "Perf/gpu_memory_used_gb": (total - free) / 1e9}
 
 
 def active_action_std(std: torch.Tensor) -> torch.Tensor:
