@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from faultloco.cli.common import device_name, write_json
+from faultloco.runners.runner import gpu_memory_metrics
 
 
 def _sync(device: torch.device) -> None:
@@ -81,10 +82,10 @@ def bench_env(task: str, num_envs: int, steps: int, device: str, warmup: int, ov
         "build_s": build_s,
         "first_step_s": first_step_s,
     }
-    if dev.type == "cuda":
-        result["peak_torch_memory_gb"] = torch.cuda.max_memory_allocated(dev) / 1e9
-        free, total = torch.cuda.mem_get_info(dev)
-        result["device_memory_used_gb"] = (total - free) / 1e9
+    memory = gpu_memory_metrics(dev)  # the same two numbers training logs; the JSON keeps its older names
+    if memory:
+        result["peak_torch_memory_gb"] = memory["Perf/gpu_memory_peak_gb"]
+        result["device_memory_used_gb"] = memory["Perf/gpu_memory_used_gb"]
     return result
 
 
