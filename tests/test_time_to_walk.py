@@ -89,3 +89,14 @@ def test_plot_curves_labels_name_runs_of_one_agent(tmp_path, monkeypatch):
     assert set(seen) == {"base", "fast"}
     with pytest.raises(SystemExit, match="1 labels for 2 runs"):
         pc.plot([str(run), str(run)], str(tmp_path / "c.png"), "env_steps", 1, ["base"])
+
+
+def test_plot_curves_max_iteration_cuts_a_longer_run(tmp_path):
+    pc = _plot_curves_module()
+    run = str(_fake_run(tmp_path))
+    x, y = pc.run_curves(run, "env_steps", max_iteration=5)[1]["survival_by_fault"]["LF"]
+    assert x == [(it + 1) * 2400 for it in range(6)] and len(y) == 6  # iterations 0..5 of 0..9
+    x_s, _ = pc.run_curves(run, "seconds", max_iteration=5)[1]["survival_by_fault"]["LF"]
+    assert x_s[-1] == 12.0  # the clock still sums every drawn iteration's times
+    with pytest.raises(SystemExit):
+        pc.main([run, "--out", str(tmp_path / "c.png"), "--max-iteration", "-1"])

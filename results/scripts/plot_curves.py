@@ -1,13 +1,15 @@
 """Training curves of faultloco-train runs, per fault mode, on one figure (issue 7: MoE against MLP over training):
 
     python results/scripts/plot_curves.py RUN [RUN ...] --out curves.png [--x env_steps|seconds] [--smooth 10]
-        [--labels A B ...]
+        [--labels A B ...] [--max-iteration K]
 
 Rows: mean episode reward, survival and No-fail-style RMS velocity error of each fault mode (the
 ``Train/*_by_fault/*`` statistics faultloco-train logs: the last 100 finished episodes of each mode, under the
 training routing and exploration noise). Columns: the fault modes. One line per run, labelled by its agent.
 x is env steps ((iteration + 1) x num_envs x num_steps_per_env) or training seconds (the sum of rsl-rl's
-per-iteration times, as in ``time_to_walk.py``). Reads committed runs' xz-compressed events as they are.
+per-iteration times, as in ``time_to_walk.py``). ``--max-iteration K`` draws iterations 0..K only, so that a long
+run's start shares the axes with shorter runs (Fig. 5's sizes against the Large pair at the same iteration). Reads
+committed runs' xz-compressed events as they are.
 """
 
 from __future__ import annotations
@@ -41,8 +43,9 @@ def smooth(values: list[float], window: int) -> list[float]:
     return out
 
 
-def run_curves(run: str, x_axis: str) -> tuple[str, dict[str, dict[str, tuple[list[float], list[float]]]]]:
-    """(label, {row: {mode: (x, y)}}) of one run."""
+def run_curves(run: str, x_axis: str,
+               max_iteration: int | None = None) -> tuple[str, dict[str, dict[str, tuple[list[float], list[float]]]]]:
+    """(label, {row: {mode: (x, y)}}) of one run, up to ``max_iteration`` (inclusive) if given."""
     scalars = load_scalars(run)
     with open(os.path.join(run, "run.json")) as f:
         meta = json.load(f)
@@ -59,7 +62,8 @@ def run_curves(run: str, x_axis: str) -> tuple[str, dict[str, dict[str, tuple[li
         for tag, series in scalars.items():
             if not tag.startswith(prefix):
                 continue
-            its = sorted(it for it in series if x_axis == "env_steps" or it in seconds)
+            its = sorted(it for it in series if (x_axis == "env_steps" or it in seconds)
+                         and (max_iteration is None or it <= max_iteration))
             x = [(it + 1) * steps_per_it if x_axis == "env_steps" else seconds[it] for it in its]
             curves.setdefault(row, {})[tag[len(prefix):]] = (x, [series[it] for it in its])
     if not curves:
@@ -67,11 +71,12 @@ def run_curves(run: str, x_axis: str) -> tuple[str, dict[str, dict[str, tuple[li
     return str(meta.get("agent", os.path.basename(run.rstrip("/")))), curves
 
 
-def plot(runs: list[str], out: str, x_axis: str, window: int, labels: list[str] | None = None) -> list[str]:
+def plot(runs: list[str], out: str, x_axis: str, window: int, labels: list[str] | None = None,
+         max_iteration: int | None = None) -> list[str]:
     """Write the figure; returns the fault modes plotted (columns). ``labels`` replace the agents' names."""
     if labels is not None and len(labels) != len(runs):
         raise SystemExit(f"--labels: {len(labels)} labels for {len(runs)} runs")
-    data = [run_curves(r, x_axis) for r in runs]
+    data = [run_curves(r, x_axis, max_iteration) for r in runs]
     if labels is not None:
         data = [(label, curves) for label, (_, curves) in zip(labels, data)]
     modes: list[str] = []
@@ -109,10 +114,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--x", choices=["env_steps", "seconds"], default="env_steps")
     p.add_argument("--smooth", type=int, default=10, help="moving-average window, in logged iterations")
     p.add_argument("--labels", nargs="+", help="one legend label per run (default: each run's agent)")
+    p.add_argument("--max-iteration", type=int, help="draw iterations up to this one (inclusive) only")
     args = p.parse_args(argv)
     if args.smooth < 1:
         p.error("--smooth must be >= 1")
-    modes = plot(args.runs, args.out, args.x, args.smooth, args.labels)
+    if args.max_iteration is not None and args.max_iteration < 0:
+        p.error("--max-iteration must be >= 0")
+    modes = plot(args.runs, args.out, args.x, args.smooth, args.labels, args.max_iteration)
     print(f"wrote {args.out}: {len(args.runs)} runs x {len(modes)} modes ({', '.join(modes)})")
 
 
