@@ -58,3 +58,22 @@ def test_compare_names_the_largest_change_and_skips_rare_swings():
     assert out["reward_per_step"]["LF"] == {"a": pytest.approx(0.04), "b": pytest.approx(0.04)}
     with pytest.raises(SystemExit, match="modes differ"):
         probe_gait.compare_gaits(a, {"modes": {}})
+
+
+def test_table_lines_up_runs_in_one_mode(tmp_path):
+    lagging, walking = _gait(0.66, 0.1, 3.0), _gait(0.01, 0.9, 0.2)
+    table = probe_gait.gait_table([("lag", lagging), ("walk", walking)], "LF", ["track"])
+    lines = table.splitlines()
+    assert lines[0].startswith("| run | duty FL |") and lines[0].endswith("| track |")
+    assert lines[2] == "| lag | 0.660 | 0.500 | 0.500 | 0.500 | 3.00 | 3.00 | 3.00 | 3.00 | 0.0500 |"
+    assert lines[3].startswith("| walk | 0.010 |") and len(lines) == 4
+    for path, result in (("lag.json", lagging), ("walk.json", walking)):
+        (tmp_path / path).write_text(json.dumps(result))
+    out = tmp_path / "t.md"
+    assert probe_gait.main(["--table", str(tmp_path / "lag.json"), str(tmp_path / "walk.json"), "--mode", "LF",
+                            "--terms", "track", "--out", str(out)]) == 0
+    assert out.read_text() == table
+    with pytest.raises(SystemExit, match="no mode 'LH'"):
+        probe_gait.gait_table([("lag", lagging)], "LH", [])
+    with pytest.raises(SystemExit, match="no reward term 'height'"):
+        probe_gait.gait_table([("lag", lagging)], "LF", ["height"])

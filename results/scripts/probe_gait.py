@@ -4,6 +4,7 @@
     python results/scripts/probe_gait.py --run RUN [--num-envs 256] [--steps 300] [--out gait.json] \
         [task.sim.terrain_contacts=spheres ...]
     python results/scripts/probe_gait.py --compare A.json B.json [--out diff.json]   # the largest changes
+    python results/scripts/probe_gait.py --table A.json B.json ... --mode LF [--terms T ...] [--out t.md]
 
 Under the run's policy (label routing and true velocity for a MoE, so the policy and not its estimators is
 compared) it counts, after each policy step and leaving out the first ``--skip`` steps after each reset, per
@@ -14,6 +15,9 @@ height; and per mode the mean of each reward term per step (the env's weighted `
 with the same seed, once with the change as a task override, and compare the two JSON files with ``--compare``:
 per quantity the largest change over modes and feet (the failed legs' rare swings are left out of the swing and
 stance times where a foot touches down less than once a second, as a handful of events says little).
+``--table`` lines up many results (runs, checkpoints) in one mode: per run the duty factor and touchdowns per
+second of each foot and the chosen reward terms per step, as a markdown table (each row labelled by its file's
+name).
 """
 
 from __future__ import annotations
@@ -76,10 +80,44 @@ def main_compare(argv: list[str]) -> int:
     return 0
 
 
+def gait_table(results: list[tuple[str, dict]], mode: str, terms: list[str]) -> str:
+    """Markdown: one row per (label, probe result) in ``mode``: duty factor and touchdowns/s per foot, ``terms``."""
+    head = ["run", *(f"duty {f}" for f in FEET), *(f"touchdowns/s {f}" for f in FEET), *terms]
+    lines = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
+    for label, result in results:
+        if mode not in result["modes"]:
+            raise SystemExit(f"probe_gait.py: {label} has no mode {mode!r} (it has {sorted(result['modes'])})")
+        r = result["modes"][mode]
+        missing = [t for t in terms if t not in r["reward_terms_per_step"]]
+        if missing:
+            raise SystemExit(f"probe_gait.py: {label} has no reward term {missing[0]!r}")
+        cells = [f"{r['duty_factor'][f]:.3f}" for f in FEET] + [f"{r['touchdowns_per_s'][f]:.2f}" for f in FEET]
+        cells += [f"{r['reward_terms_per_step'][t]:.4f}" for t in terms]
+        lines.append("| " + " | ".join([label, *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main_table(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description="probe_gait.py results side by side in one fault mode")
+    p.add_argument("--table", nargs="+", type=Path, required=True, metavar="RESULT")
+    p.add_argument("--mode", required=True, help="fault mode, e.g. LF")
+    p.add_argument("--terms", nargs="*", default=["track_lin_vel_xy_exp", "track_height_exp"],
+                   help="reward terms (per step, weighted) to add as columns")
+    p.add_argument("--out", type=Path)
+    args = p.parse_args(argv)
+    table = gait_table([(path.stem, json.loads(path.read_text())) for path in args.table], args.mode, args.terms)
+    print(table, end="")
+    if args.out:
+        args.out.write_text(table)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if "--compare" in argv:
         return main_compare(argv)
+    if "--table" in argv:
+        return main_table(argv)
     args = parse_probe_args(__doc__, argv, num_envs=256, steps=300)
     env, modes = probe_env(args)
     policy = probe_policy(env, args, oracle_inputs=True)
